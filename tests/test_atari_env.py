@@ -1,0 +1,193 @@
+"""Atari env wiring and the ACER uint8 frame replay (CPU, small)."""
+
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax
+import numpy as np
+import pytest
+
+from jaxpre import acer_replay
+from jaxpre.envs import atari
+
+
+@pytest.mark.parametrize(
+    "name,rom",
+    [
+        ("breakout", "breakout"),
+        ("Breakout", "breakout"),
+        ("AirRaid", "air_raid"),
+        ("airraid", "air_raid"),
+        ("air_raid", "air_raid"),
+        ("CrazyClimber", "crazy_climber"),
+        ("crazyclimber", "crazy_climber"),
+        ("Carnival", "carnival"),
+        ("gopher", "gopher"),
+        ("ALE/Gopher-v5", "gopher"),
+        ("GopherNoFrameskip-v4", "gopher"),
+    ],
+)
+def test_game_names(name, rom):
+    assert atari.rom_name(name) == rom
+
+
+@pytest.mark.parametrize("bad", ["pong", "breakout2", "", "ms_pacman"])
+def test_unknown_game_is_a_clear_error(bad):
+    with pytest.raises(ValueError, match="unknown Atari game"):
+        atari.rom_name(bad)
+    with pytest.raises(ValueError, match="unknown Atari game"):
+        atari.AtariSpec(game=bad)
+
+
+def test_all_five_roms_load():
+    for g in atari.GAMES:
+        assert atari.num_actions(g) >= 2
+    assert atari.num_actions("breakout") == 4
+
+
+def _run(spec, steps, seed, policy_seed=0):
+    """Runs a random policy; returns per-step records for envs [E]."""
+    env = atari.HostAtari(spec, seed=seed)
+    rng = np.random.default_rng(policy_seed)
+    obs, first, recs = [env.obs.copy()], [env.first.copy()], []
+    for _ in range(steps):
+        a = rng.integers(0, env.num_actions, size=spec.num_envs).astype(np.int32)
+        st, valid = env.step(a)
+        recs.append((a, st.reward, st.terminated, st.truncated, valid))
+        obs.append(st.obs.copy())
+        first.append(env.first.copy())
+    returns, _ = env.pop_completed()
+    env.close()
+    return np.stack(obs, 1), np.stack(first, 1), recs, returns
+
+
+# Breakout with short episodes: no sticky actions keeps it quick, the 108k cap is lowered
+# to force truncations as well as terminations inside ~200 steps.
+SPEC = atari.AtariSpec(
+    "breakout", num_envs=2, max_num_frames_per_episode=400, num_threads=1, noop_max=30
+)
+STEPS = 190
+
+
+@pytest.fixture(scope="module")
+def rollout():
+    return _run(SPEC, STEPS, seed=3)
+
+
+def test_env_semantics(rollout):
+    obs, first, recs, returns = rollout
+    assert obs.dtype == np.uint8 and obs.shape == (2, STEPS + 1, 4, 84, 84)
+    valid = np.stack([r[4] for r in recs], 1)
+    done = np.stack([r[2] | r[3] for r in recs], 1)
+    reward = np.stack([r[1] for r in recs], 1)
+    assert done.any(), "expected at least one episode end in the test rollout"
+    assert returns, "completed episode returns must be logged"
+    # the step after every done is the ignored autoreset step and returns a reset obs
+    for e, t in zip(*np.nonzero(done[:, :-1]), strict=True):
+        assert not valid[e, t + 1] and first[e, t + 2]
+        assert reward[e, t + 1] == 0
+        assert (obs[e, t + 2, :3] == 0).all()
+    assert valid.sum() == valid.size - done[:, :-1].sum()
+    # away from resets, stacks shift by one frame per step
+    for e in range(2):
+        for t in range(STEPS):
+            if not first[e, t + 1]:
+                np.testing.assert_array_equal(obs[e, t + 1, :3], obs[e, t, 1:])
+    # true (unclipped) return of the first finished episode equals the sum of its rewards
+    e, t = next(zip(*np.nonzero(done), strict=True))
+    ep_start = max(i for i in range(t + 1) if first[e, i])
+    assert returns.count(reward[e, ep_start : t + 1].sum()) >= 1
+
+
+def test_env_is_deterministic_for_a_seed():
+    a = _run(SPEC, 40, seed=7)
+    b = _run(SPEC, 40, seed=7)
+    np.testing.assert_array_equal(a[0], b[0])
+
+
+def _fill(obs, first, recs, capacity, chunk):
+    """Adds a recorded rollout to a replay in chunks of ``chunk`` steps."""
+    e, tp1 = obs.shape[:2]
+    a = np.stack([r[0] for r in recs], 1)
+    r = np.stack([r[1] for r in recs], 1)
+    disc = 1.0 - np.stack([r[2] for r in recs], 1)
+    valid = np.stack([r[4] for r in recs], 1)
+    mu = np.random.default_rng(0).dirichlet(np.ones(4), size=a.shape).astype(np.float32)
+    rs = acer_replay.init(e, capacity, 4)
+    add = jax.jit(acer_replay.add)
+    states = []
+    for s in range(0, tp1 - 1 - chunk + 1, chunk):
+        sl = slice(s, s + chunk)
+        rs = add(rs, obs[:, sl, -1], first[:, sl], a[:, sl], r[:, sl], disc[:, sl], valid[:, sl],
+                 mu[:, sl])  # fmt: skip
+        states.append(rs)
+    return rs, states, dict(a=a, r=r, disc=disc, valid=valid, mu=mu)
+
+
+def test_frame_store_reproduces_stacked_obs_exactly(rollout):
+    obs, first, recs, _ = rollout
+    t_seq, chunk = 20, 10
+    capacity = 64  # small, so the store wraps several times
+    _, states, ref = _fill(obs, first, recs, capacity, chunk)
+    gather = jax.jit(acer_replay.gather, static_argnums=3)
+    checked = 0
+    for rs in states:
+        lo, hi = (int(x) for x in acer_replay._start_range(rs, t_seq))
+        if hi < lo:
+            assert not acer_replay.can_sample(rs, t_seq)
+            continue
+        assert acer_replay.can_sample(rs, t_seq)
+        for start in {lo, hi, (lo + hi) // 2}:
+            starts = np.full(2, start, np.int32)
+            b, idx = gather(rs, np.arange(2), starts, t_seq)
+            np.testing.assert_array_equal(idx[0], np.arange(start, start + t_seq + 1))
+            np.testing.assert_array_equal(np.asarray(b.obs), obs[:, start : start + t_seq + 1])
+            st = slice(start, start + t_seq)
+            np.testing.assert_array_equal(b.action, ref["a"][:, st])
+            np.testing.assert_array_equal(b.valid, ref["valid"][:, st])
+            np.testing.assert_array_equal(b.discount, ref["disc"][:, st])
+            np.testing.assert_array_equal(b.reward, ref["r"][:, st])
+            np.testing.assert_array_equal(b.mu, ref["mu"][:, st])
+            checked += 1
+    assert checked >= 20
+    # a start at or before the reset that opens the data also rebuilds zeros exactly
+    assert first[:, 0].all()
+
+
+def test_replay_sequences_never_cross_an_episode_boundary(rollout):
+    obs, first, recs, _ = rollout
+    ep_id = np.cumsum(first, axis=1)  # episode id of every observation
+    rs, _, _ = _fill(obs, first, recs, capacity=256, chunk=10)
+    sample = jax.jit(acer_replay.sample, static_argnums=(2, 3))
+    crossings = 0
+    for i in range(40):
+        b, idx = sample(rs, jax.random.PRNGKey(i), 20, 8)
+        # recover the env of each sequence from its actions, then check episode ids
+        for j in range(8):
+            ids = np.asarray(idx[j])
+            envs = [e for e in range(2) if (np.asarray(b.obs[j]) == obs[e, ids]).all()]
+            assert envs, "sampled sequence does not match the env data"
+            eid = ep_id[envs[0], ids]
+            v = np.asarray(b.valid[j]) > 0
+            # every valid transition stays inside one episode ...
+            assert (eid[:-1][v] == eid[1:][v]).all()
+            # ... and every change of episode is on an invalid (masked) step
+            crossings += int((eid[:-1] != eid[1:]).sum())
+            assert (~v[eid[:-1] != eid[1:]]).all()
+    assert crossings > 0, "the test should sample some sequences that contain a reset"
+
+
+def test_stack_frames_reference():
+    rng = np.random.default_rng(1)
+    frames = rng.integers(1, 255, size=(9, 2, 2), dtype=np.uint8)
+    first = np.zeros(9, bool)
+    first[[0, 4, 5]] = True
+    out = np.asarray(acer_replay.stack_frames(frames, first))
+    for k in range(6):
+        t = k + 3
+        start = max(i for i in range(t + 1) if first[i]) if first[: t + 1].any() else -99
+        for j in range(4):
+            src = t - 3 + j
+            expect = frames[src] if src >= start else np.zeros((2, 2), np.uint8)
+            np.testing.assert_array_equal(out[k, j], expect)

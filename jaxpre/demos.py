@@ -1,0 +1,940 @@
+"""Expert demonstrations: collect, save, load with validation, and sample segments.
+
+File format (version 1): a single ``.npz`` that ``numpy.load`` reads without pickle.
+Every per-step array has the same leading length ``N`` (all episodes concatenated, in
+order, each one contiguous):
+
+    obs            [N, *obs_shape]   float32, or uint8 for images (Atari: single frames
+                                     [N, 84, 84], see ``frame_stack``)
+    action         [N, *act_shape]   float32 (continuous) or int32 [N] (discrete)
+    reward         [N] float32       stored for the record; pretraining never reads it
+    terminated     [N] bool          the MDP ended after this step
+    truncated      [N] bool          a time limit cut the episode after this step
+    episode        [N] int32         0..E-1, non-decreasing, contiguous
+    step           [N] int32         time step inside the episode, 0..len-1
+    metadata_json  [M] uint8         UTF-8 JSON object (``json.loads(bytes(arr))``)
+
+The metadata holds ``format`` ("jaxpre.demos"), ``format_version``, ``env_id``,
+``backend``, ``obs_shape``/``obs_dtype`` (one stored row), ``action_shape``/
+``action_dtype``, ``discrete``, ``num_actions``, ``action_low``/``action_high``,
+``frame_stack`` (null, or K: rows are single frames and a sample's obs is the K most
+recent frames, oldest first, zeros before the episode's first frame, as ale-py's vector
+env gives at reset), ``num_episodes``, ``num_steps``, ``episode_lengths``, ``returns``
+(``mean``, ``std``, ``all``), ``policy_source``, ``git_revision``, ``created``, ``extra``.
+
+Files are written atomically (temporary file in the same directory, fsync, os.replace).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import io
+import json
+import math
+import os
+import subprocess
+import tempfile
+import zipfile
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "DemoError",
+    "Demonstrations",
+    "Segments",
+    "SegmentSampler",
+    "collect",
+    "from_minari",
+    "load",
+    "make_segment_sampler",
+    "to_minari",
+]
+
+FORMAT = "jaxpre.demos"
+FORMAT_VERSION = 1
+_ARRAY_KEYS = ("obs", "action", "reward", "terminated", "truncated", "episode", "step")
+_BOUND_TOL = 1e-5
+_REQUIRED_META = (
+    "obs_shape",
+    "obs_dtype",
+    "action_shape",
+    "action_dtype",
+    "discrete",
+    "num_episodes",
+    "num_steps",
+    "returns",
+)
+
+
+class DemoError(ValueError):
+    """A demonstration file or dataset is missing, corrupt, or does not fit its use."""
+
+
+# --------------------------------------------------------------------------------------
+# The container
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Demonstrations:
+    """Host (numpy) arrays of concatenated expert episodes, plus a metadata dict.
+
+    See the module docstring for shapes and the metadata keys. Build one with
+    :meth:`from_episodes`, :func:`collect`, :func:`load` or :func:`from_minari`.
+    """
+
+    obs: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    episode: np.ndarray
+    step: np.ndarray
+    metadata: dict
+
+    # ---- derived quantities ----------------------------------------------------------
+    @property
+    def num_steps(self) -> int:
+        return int(self.obs.shape[0])
+
+    @property
+    def num_episodes(self) -> int:
+        return int(self.episode_lengths.shape[0])
+
+    @property
+    def episode_lengths(self) -> np.ndarray:
+        if self.episode.shape[0] == 0:
+            return np.zeros((0,), np.int64)
+        return np.bincount(self.episode.astype(np.int64))
+
+    @property
+    def episode_starts(self) -> np.ndarray:
+        lengths = self.episode_lengths
+        return np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+
+    @property
+    def frame_stack(self) -> int | None:
+        return self.metadata.get("frame_stack")
+
+    @property
+    def discrete(self) -> bool:
+        return bool(self.metadata.get("discrete", False))
+
+    @property
+    def obs_shape(self) -> tuple[int, ...]:
+        """Shape of one *sampled* observation (frames re-stacked when ``frame_stack``)."""
+        row = tuple(self.obs.shape[1:])
+        return (self.frame_stack, *row) if self.frame_stack else row
+
+    @property
+    def returns(self) -> np.ndarray:
+        return np.asarray(self.metadata["returns"]["all"], np.float64)
+
+    # ---- construction ----------------------------------------------------------------
+    @classmethod
+    def from_episodes(
+        cls,
+        obs: Sequence[np.ndarray],
+        action: Sequence[np.ndarray],
+        reward: Sequence[np.ndarray],
+        terminated: Sequence[np.ndarray] | None = None,
+        truncated: Sequence[np.ndarray] | None = None,
+        *,
+        env_id: str = "",
+        backend: str = "",
+        policy_source: str = "",
+        frame_stack: int | None = None,
+        num_actions: int | None = None,
+        action_low: float | Sequence[float] | None = None,
+        action_high: float | Sequence[float] | None = None,
+        returns: Sequence[float] | None = None,
+        extra: dict | None = None,
+    ) -> Demonstrations:
+        """Concatenate per-episode arrays (lists of length E) into one Demonstrations.
+
+        ``terminated``/``truncated`` default to "truncated at the last step". With
+        ``frame_stack=K``, ``obs`` may be given already stacked ([T, K, ...]; only the
+        newest frame, index -1, is kept) or as single frames. ``returns`` defaults to
+        the sum of each episode's rewards (pass them for e.g. unclipped Atari scores).
+        Integer actions mean a discrete action space and need ``num_actions``.
+        """
+        n_ep = len(obs)
+        if not (len(action) == len(reward) == n_ep):
+            raise DemoError("obs, action and reward must list the same number of episodes")
+        o_list, a_list, r_list, te_list, tr_list, ep_list, st_list = [], [], [], [], [], [], []
+        for e in range(n_ep):
+            o = np.asarray(obs[e])
+            a = np.asarray(action[e])
+            r = np.asarray(reward[e], np.float32).reshape(-1)
+            t = r.shape[0]
+            if frame_stack and o.ndim == 4 and o.shape[1] == frame_stack:
+                o = o[:, -1]  # stacked [T, K, H, W]: keep the newest frame
+            if o.shape[0] != t or a.shape[0] != t:
+                raise DemoError(
+                    f"episode {e}: obs, action and reward lengths differ "
+                    f"({o.shape[0]}, {a.shape[0]}, {t})"
+                )
+            te = (
+                np.zeros(t, bool)
+                if terminated is None
+                else np.asarray(terminated[e]).reshape(-1).astype(bool)
+            )
+            if truncated is None:
+                tr = np.zeros(t, bool)
+                if t and not te[-1]:
+                    tr[-1] = True
+            else:
+                tr = np.asarray(truncated[e]).reshape(-1).astype(bool)
+            o_list.append(o)
+            a_list.append(a)
+            r_list.append(r)
+            te_list.append(te)
+            tr_list.append(tr)
+            ep_list.append(np.full(t, e, np.int32))
+            st_list.append(np.arange(t, dtype=np.int32))
+
+        def cat(xs, dtype=None, tail=()):
+            if not xs:
+                return np.zeros((0, *tail), dtype or np.float32)
+            out = np.concatenate(xs, axis=0)
+            return out if dtype is None else out.astype(dtype)
+
+        obs_a = cat(o_list)
+        if obs_a.dtype != np.uint8:
+            obs_a = obs_a.astype(np.float32)
+        act_a = cat(a_list)
+        discrete = np.issubdtype(act_a.dtype, np.integer)
+        act_a = act_a.astype(np.int32 if discrete else np.float32)
+        if discrete and num_actions is None:
+            raise DemoError("integer (discrete) actions need num_actions")
+        rew_a = cat(r_list, np.float32)
+        if returns is None:
+            returns = [float(np.sum(r, dtype=np.float64)) for r in r_list]
+        lengths = [int(r.shape[0]) for r in r_list]
+        metadata = _make_metadata(
+            obs=obs_a,
+            action=act_a,
+            lengths=lengths,
+            returns=returns,
+            env_id=env_id,
+            backend=backend,
+            policy_source=policy_source,
+            frame_stack=frame_stack,
+            discrete=discrete,
+            num_actions=num_actions,
+            action_low=None if discrete else (-1.0 if action_low is None else action_low),
+            action_high=None if discrete else (1.0 if action_high is None else action_high),
+            extra=extra,
+        )
+        demos = cls(
+            obs=obs_a,
+            action=act_a,
+            reward=rew_a,
+            terminated=cat(te_list, bool),
+            truncated=cat(tr_list, bool),
+            episode=cat(ep_list, np.int32),
+            step=cat(st_list, np.int32),
+            metadata=metadata,
+        )
+        demos.validate()
+        return demos
+
+    # ---- validation ------------------------------------------------------------------
+    def validate(
+        self,
+        env: Any = None,
+        *,
+        obs_size: int | Sequence[int] | None = None,
+        action_size: int | None = None,
+        action_low: Any = None,
+        action_high: Any = None,
+        segment_length: int | None = None,
+    ) -> Demonstrations:
+        """Check internal consistency, and fit to an env / segment length if given.
+
+        Raises one :class:`DemoError` naming the first problem found. Returns ``self``.
+        """
+        _validate(
+            self,
+            env=env,
+            obs_size=obs_size,
+            action_size=action_size,
+            action_low=action_low,
+            action_high=action_high,
+            segment_length=segment_length,
+        )
+        return self
+
+    # ---- I/O -------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike, *, compress: bool = False) -> str:
+        """Validate, then write atomically to ``path`` (exactly; no suffix is added).
+
+        ``compress=True`` uses zip deflate (lossless; worthwhile for Atari frames).
+        """
+        self.validate()
+        path = os.fspath(path)
+        directory = os.path.dirname(os.path.abspath(path))
+        os.makedirs(directory, exist_ok=True)
+        meta = json.dumps(self.metadata, sort_keys=True).encode("utf-8")
+        arrays = {k: np.ascontiguousarray(getattr(self, k)) for k in _ARRAY_KEYS}
+        arrays["metadata_json"] = np.frombuffer(meta, np.uint8)
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=directory)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                (np.savez_compressed if compress else np.savez)(f, **arrays)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        try:  # make the rename itself durable
+            dfd = os.open(directory, os.O_RDONLY)
+            try:
+                os.fsync(dfd)
+            finally:
+                os.close(dfd)
+        except OSError:
+            pass
+        return path
+
+
+# --------------------------------------------------------------------------------------
+# Metadata, validation, load
+# --------------------------------------------------------------------------------------
+
+
+def _git_revision() -> str:
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5
+        )
+        if rev.returncode != 0:
+            return "unknown"
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+        return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _jsonable_bound(b: Any) -> Any:
+    if b is None:
+        return None
+    arr = np.asarray(b, np.float64)
+    return float(arr) if arr.ndim == 0 else arr.tolist()
+
+
+def _make_metadata(
+    *,
+    obs,
+    action,
+    lengths,
+    returns,
+    env_id,
+    backend,
+    policy_source,
+    frame_stack,
+    discrete,
+    num_actions,
+    action_low,
+    action_high,
+    extra,
+) -> dict:
+    ret = [float(x) for x in returns]
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "env_id": str(env_id),
+        "backend": str(backend),
+        "obs_shape": list(obs.shape[1:]),
+        "obs_dtype": str(obs.dtype),
+        "action_shape": list(action.shape[1:]),
+        "action_dtype": str(action.dtype),
+        "discrete": bool(discrete),
+        "num_actions": None if num_actions is None else int(num_actions),
+        "action_low": _jsonable_bound(action_low),
+        "action_high": _jsonable_bound(action_high),
+        "frame_stack": None if not frame_stack else int(frame_stack),
+        "num_episodes": len(lengths),
+        "num_steps": int(sum(lengths)),
+        "episode_lengths": [int(x) for x in lengths],
+        "returns": {
+            "mean": float(np.mean(ret)) if ret else None,
+            "std": float(np.std(ret)) if ret else None,
+            "all": ret,
+        },
+        "policy_source": str(policy_source),
+        "git_revision": _git_revision(),
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "extra": dict(extra or {}),
+    }
+
+
+def _as_shape(size: Any) -> tuple[int, ...]:
+    if isinstance(size, (int, np.integer)):
+        return (int(size),)
+    return tuple(int(s) for s in size)
+
+
+def _validate(
+    d: Demonstrations,
+    *,
+    env=None,
+    obs_size=None,
+    action_size=None,
+    action_low=None,
+    action_high=None,
+    segment_length=None,
+) -> None:
+    m = d.metadata
+    if not isinstance(m, dict):
+        raise DemoError("metadata must be a dict")
+    if m.get("format_version") != FORMAT_VERSION:
+        raise DemoError(
+            f"unsupported demonstration format version {m.get('format_version')!r} "
+            f"(this jaxpre reads version {FORMAT_VERSION})"
+        )
+    missing = [k for k in _REQUIRED_META if k not in m]
+    if missing:
+        raise DemoError(f"demonstration metadata is missing {', '.join(missing)}")
+    n = d.obs.shape[0]
+    for k in _ARRAY_KEYS:
+        arr = getattr(d, k)
+        if not isinstance(arr, np.ndarray):
+            raise DemoError(f"field {k!r} must be a numpy array, got {type(arr).__name__}")
+        if arr.shape[:1] != (n,):
+            raise DemoError(f"field {k!r} has {arr.shape[:1]} rows, obs has {n}")
+    for k in ("reward", "terminated", "truncated", "episode", "step"):
+        if getattr(d, k).ndim != 1:
+            raise DemoError(f"field {k!r} must be 1-D, got shape {getattr(d, k).shape}")
+    if n == 0 or int(m["num_episodes"]) == 0:
+        raise DemoError("demonstrations contain zero episodes")
+
+    # Declared shapes and dtypes must match the arrays.
+    if list(d.obs.shape[1:]) != list(m.get("obs_shape", [])) or str(d.obs.dtype) != m.get(
+        "obs_dtype"
+    ):
+        raise DemoError(
+            f"obs array {d.obs.shape[1:]} {d.obs.dtype} does not match metadata "
+            f"obs_shape {m.get('obs_shape')} {m.get('obs_dtype')}"
+        )
+    if list(d.action.shape[1:]) != list(m.get("action_shape", [])) or str(d.action.dtype) != m.get(
+        "action_dtype"
+    ):
+        raise DemoError(
+            f"action array {d.action.shape[1:]} {d.action.dtype} does not match metadata "
+            f"action_shape {m.get('action_shape')} {m.get('action_dtype')}"
+        )
+
+    # Episode layout: contiguous, in order, time steps 0..len-1.
+    ep = d.episode.astype(np.int64)
+    if ep[0] != 0 or np.any(np.diff(ep) < 0) or np.any(np.diff(ep) > 1):
+        raise DemoError("episode indices must start at 0 and increase by 0 or 1 per step")
+    lengths = d.episode_lengths
+    if lengths.shape[0] != int(m["num_episodes"]) or n != int(m.get("num_steps", -1)):
+        raise DemoError(
+            f"metadata says {m.get('num_episodes')} episodes / {m.get('num_steps')} steps, "
+            f"arrays hold {lengths.shape[0]} / {n}"
+        )
+    expected_step = np.arange(n) - np.repeat(d.episode_starts, lengths)
+    if not np.array_equal(d.step.astype(np.int64), expected_step):
+        bad = int(np.argmax(d.step.astype(np.int64) != expected_step))
+        raise DemoError(
+            f"time steps must count 0..len-1 inside each episode (first bad row {bad}, "
+            f"episode {int(ep[bad])})"
+        )
+    done = d.terminated | d.truncated
+    last = np.zeros(n, bool)
+    last[np.cumsum(lengths) - 1] = True
+    if np.any(done & ~last):
+        bad = int(np.argmax(done & ~last))
+        raise DemoError(
+            f"episode {int(ep[bad])} has a terminated/truncated flag at step "
+            f"{int(d.step[bad])}, before its last step"
+        )
+    if len(m.get("returns", {}).get("all", [])) != lengths.shape[0]:
+        raise DemoError("metadata returns.all must have one entry per episode")
+
+    # Finite values.
+    for k in ("obs", "action", "reward"):
+        arr = getattr(d, k)
+        if np.issubdtype(arr.dtype, np.floating) and not np.all(np.isfinite(arr)):
+            bad = np.argwhere(~np.isfinite(arr.reshape(n, -1)).all(axis=1))[0, 0]
+            raise DemoError(
+                f"{k} contains NaN or inf ({int(np.sum(~np.isfinite(arr)))} values, first in "
+                f"episode {int(ep[bad])} step {int(d.step[bad])})"
+            )
+
+    # Fit to the environment.
+    if env is not None:
+        if obs_size is None:
+            obs_size = getattr(env, "observation_size", None)
+        if action_size is None:
+            action_size = getattr(env, "num_actions", None) if d.discrete else None
+            if action_size is None:
+                action_size = getattr(env, "action_size", None)
+        if action_low is None:
+            action_low = getattr(env, "action_low", None)
+        if action_high is None:
+            action_high = getattr(env, "action_high", None)
+    if obs_size is not None:
+        want = _as_shape(obs_size)
+        have = d.obs_shape
+        flat_ok = len(want) == 1 and want[0] == math.prod(have)
+        if want != have and not flat_ok:
+            raise DemoError(f"observation shape {have} does not match the env's {want}")
+    if d.discrete:
+        num_actions = m.get("num_actions")
+        if num_actions is None:
+            raise DemoError("discrete demonstrations need metadata num_actions")
+        if action_size is not None and int(action_size) != int(num_actions):
+            raise DemoError(
+                f"demonstrations have {num_actions} discrete actions, the env has {action_size}"
+            )
+        if d.action.min() < 0 or d.action.max() >= int(num_actions):
+            raise DemoError(
+                f"discrete actions must lie in [0, {num_actions}), found "
+                f"[{int(d.action.min())}, {int(d.action.max())}]"
+            )
+    else:
+        if action_size is not None and d.action.shape[1:] != (int(action_size),):
+            raise DemoError(
+                f"action shape {d.action.shape[1:]} does not match the env's action_size "
+                f"{int(action_size)}"
+            )
+        low = -1.0 if action_low is None else action_low
+        high = 1.0 if action_high is None else action_high
+        low = np.broadcast_to(np.asarray(low, np.float64), d.action.shape[1:])
+        high = np.broadcast_to(np.asarray(high, np.float64), d.action.shape[1:])
+        below = d.action < low - _BOUND_TOL
+        above = d.action > high + _BOUND_TOL
+        if np.any(below | above):
+            count = int(np.sum(below | above))
+            raise DemoError(
+                f"{count} action values lie outside the action bounds [{low.min()}, "
+                f"{high.max()}] (min {float(d.action.min())}, max {float(d.action.max())})"
+            )
+
+    if segment_length is not None:
+        segment_length = int(segment_length)
+        if segment_length < 1:
+            raise DemoError(f"segment_length must be >= 1, got {segment_length}")
+        short = np.flatnonzero(lengths < segment_length)
+        if short.size:
+            raise DemoError(
+                f"{short.size} episode(s) are shorter than segment_length={segment_length} "
+                f"(episode {int(short[0])} has {int(lengths[short[0]])} steps)"
+            )
+
+
+def load(
+    path: str | os.PathLike,
+    env: Any = None,
+    obs_size: int | Sequence[int] | None = None,
+    action_size: int | None = None,
+    action_low: Any = None,
+    action_high: Any = None,
+    segment_length: int | None = None,
+) -> Demonstrations:
+    """Read and validate a demonstration file; raise one :class:`DemoError` if unusable.
+
+    ``env`` is any object with ``observation_size`` and ``action_size`` (optionally
+    ``action_low``/``action_high``, default -1/1, and ``num_actions`` for discrete
+    actions). Explicit keyword arguments override the env's attributes.
+    """
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise DemoError(f"demonstration file not found: {path}")
+    try:
+        z = np.load(path, allow_pickle=False)
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise DemoError(f"{path} is not a jaxpre demonstration file (not an .npz archive)")
+        with z:
+            missing = [k for k in (*_ARRAY_KEYS, "metadata_json") if k not in z.files]
+            if missing:
+                raise DemoError(
+                    f"{path} is not a jaxpre demonstration file (missing {', '.join(missing)})"
+                )
+            arrays = {k: z[k] for k in _ARRAY_KEYS}
+            meta_raw = z["metadata_json"]
+        metadata = json.loads(meta_raw.tobytes().decode("utf-8"))
+    except DemoError:
+        raise
+    except (
+        zipfile.BadZipFile,
+        ValueError,
+        OSError,
+        EOFError,
+        KeyError,
+        UnicodeDecodeError,
+        io.UnsupportedOperation,
+    ) as e:
+        raise DemoError(
+            f"demonstration file {path} is truncated or corrupt ({type(e).__name__}: {e})"
+        ) from e
+    if not isinstance(metadata, dict) or metadata.get("format") != FORMAT:
+        raise DemoError(f"{path} is not a jaxpre demonstration file (format {FORMAT!r})")
+    demos = Demonstrations(metadata=metadata, **arrays)
+    return demos.validate(
+        env,
+        obs_size=obs_size,
+        action_size=action_size,
+        action_low=action_low,
+        action_high=action_high,
+        segment_length=segment_length,
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Segment sampling on the device
+# --------------------------------------------------------------------------------------
+
+
+class Segments(NamedTuple):
+    """A batch of expert segments. ``mask`` is 1.0 on real steps, 0.0 on padding."""
+
+    obs: jax.Array  # [B, L, *obs_shape]  (uint8 stays uint8)
+    action: jax.Array  # [B, L, *act_shape]
+    mask: jax.Array  # [B, L] float32
+
+
+def _gather(arrays: dict, idx: jax.Array, frame_stack: int | None) -> tuple:
+    action = arrays["action"][idx]
+    if not frame_stack:
+        return arrays["obs"][idx], action
+    offsets = jnp.arange(frame_stack, dtype=jnp.int32) - (frame_stack - 1)  # oldest first
+    rows = idx[..., None] + offsets  # [..., K]
+    valid = offsets + arrays["step"][idx][..., None] >= 0  # before the episode: zeros
+    frames = arrays["obs"][jnp.maximum(rows, 0)]  # [..., K, H, W]
+    valid = valid.reshape(valid.shape + (1,) * (frames.ndim - valid.ndim))
+    return jnp.where(valid, frames, jnp.zeros((), frames.dtype)), action
+
+
+def _indices(arrays: dict, key: jax.Array, cfg: tuple) -> tuple[jax.Array, jax.Array]:
+    length, batch, full, _ = cfg
+    t = jnp.arange(length, dtype=jnp.int32)
+    if full:
+        e = jax.random.randint(key, (batch,), 0, arrays["ep_start"].shape[0])
+        start, ep_len = arrays["ep_start"][e], arrays["ep_len"][e]
+        mask = t[None, :] < ep_len[:, None]
+        idx = start[:, None] + jnp.minimum(t[None, :], ep_len[:, None] - 1)  # pad: last step
+        return idx, mask.astype(jnp.float32)
+    k = jax.random.randint(key, (batch,), 0, arrays["starts"].shape[0])
+    idx = arrays["starts"][k][:, None] + t[None, :]
+    return idx, jnp.ones((batch, length), jnp.float32)
+
+
+def _sample(arrays: dict, key: jax.Array, cfg: tuple) -> Segments:
+    idx, mask = _indices(arrays, key, cfg)
+    obs, action = _gather(arrays, idx, cfg[3])
+    return Segments(obs=obs, action=action, mask=mask)
+
+
+_sample_jit = jax.jit(_sample, static_argnums=2)
+_indices_jit = jax.jit(_indices, static_argnums=2)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SegmentSampler:
+    """``sampler(key) -> Segments``: pure, jittable, data already on the device.
+
+    Called from Python, the device arrays go in as arguments of one cached executable.
+    Called inside your own ``jit``, closed-over arrays become constants of that
+    program; for large datasets prefer ``sampler.apply(sampler.arrays, key)`` with
+    ``arrays`` passed in as a (pytree) argument.
+    """
+
+    arrays: dict  # jnp arrays: obs, action, step, starts | ep_start, ep_len
+    segment_length: int
+    batch_size: int
+    full_episode: bool
+    frame_stack: int | None
+
+    @property
+    def _cfg(self) -> tuple:
+        return (self.segment_length, self.batch_size, self.full_episode, self.frame_stack)
+
+    def __call__(self, key: jax.Array) -> Segments:
+        return _sample_jit(self.arrays, key, self._cfg)
+
+    def apply(self, arrays: dict, key: jax.Array) -> Segments:
+        """Pure form with the data as an explicit argument."""
+        return _sample(arrays, key, self._cfg)
+
+    def indices(self, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Row indices into the flat demonstration arrays, and the mask, for ``key``."""
+        return _indices_jit(self.arrays, key, self._cfg)
+
+
+def make_segment_sampler(
+    demos: Demonstrations, segment_length: int | None, batch_size: int, full_episode=False
+) -> SegmentSampler:
+    """Uniform segments of ``segment_length`` steps that never cross an episode boundary.
+
+    Starts are uniform over all (episode, t) with 0 <= t <= len - L. With
+    ``full_episode=True`` the length is the longest episode's (``segment_length`` must
+    be None or equal to it), each segment starts at t=0 of a uniformly drawn episode,
+    and steps past that episode's end have mask 0 (their obs/action repeat its last step).
+    """
+    if batch_size < 1:
+        raise DemoError(f"batch_size must be >= 1, got {batch_size}")
+    lengths = demos.episode_lengths
+    starts = demos.episode_starts
+    base = {
+        "obs": jnp.asarray(demos.obs),
+        "action": jnp.asarray(demos.action),
+        "step": jnp.asarray(demos.step, jnp.int32),
+    }
+    if full_episode:
+        demos.validate()
+        longest = int(lengths.max())
+        if segment_length is not None and int(segment_length) != longest:
+            raise DemoError(
+                f"full_episode segments are as long as the longest episode ({longest}), "
+                f"got segment_length={segment_length}"
+            )
+        arrays = {
+            **base,
+            "ep_start": jnp.asarray(starts, jnp.int32),
+            "ep_len": jnp.asarray(lengths, jnp.int32),
+        }
+        return SegmentSampler(arrays, longest, int(batch_size), True, demos.frame_stack)
+    if segment_length is None:
+        raise DemoError("segment_length is required unless full_episode=True")
+    length = int(segment_length)
+    demos.validate(segment_length=length)
+    valid = np.concatenate(
+        [s + np.arange(n - length + 1) for s, n in zip(starts, lengths, strict=True)]
+    )
+    arrays = {**base, "starts": jnp.asarray(valid, jnp.int32)}
+    return SegmentSampler(arrays, length, int(batch_size), False, demos.frame_stack)
+
+
+# --------------------------------------------------------------------------------------
+# Collection from a vectorised Brax/MJX env
+# --------------------------------------------------------------------------------------
+
+
+def collect(
+    env: Any,
+    policy_fn: Callable[[jax.Array], jax.Array],
+    key: jax.Array,
+    num_episodes: int,
+    noise_std: float = 0.0,
+    policy_source: str = "",
+    extra: dict | None = None,
+) -> Demonstrations:
+    """Roll out ``policy_fn`` in ``env`` under jit and keep each env's first episode.
+
+    ``env`` follows ``jaxpre.envs.brax.VecEnv``: ``reset(key)``, ``step(state, action)
+    -> (state, out)`` with ``out.reward/terminated/truncated`` of shape [num_envs],
+    ``state.obs``, ``num_envs``, ``episode_length``. ``policy_fn`` maps a batch of
+    observations [num_envs, obs_size] to actions [num_envs, action_size]. Each round
+    runs ``episode_length`` steps in all envs; rounds repeat (fresh reset keys) until
+    ``num_episodes`` first episodes are gathered. Actions get Gaussian noise of
+    ``noise_std`` (off by default) and are always clipped to the env's bounds, so the
+    stored actions are the executed ones. An episode still running after
+    ``episode_length`` steps is stored as truncated there.
+    """
+    if num_episodes < 1:
+        raise DemoError(f"num_episodes must be >= 1, got {num_episodes}")
+    num_envs = int(env.num_envs)
+    horizon = int(env.episode_length)
+    low = np.asarray(getattr(env, "action_low", -1.0), np.float32)
+    high = np.asarray(getattr(env, "action_high", 1.0), np.float32)
+    noise_std = float(noise_std)
+
+    @jax.jit
+    def rollout(k):
+        k_reset, k_noise = jax.random.split(k)
+        state = env.reset(k_reset)
+
+        def body(carry, k_t):
+            state, alive = carry
+            obs = state.obs
+            act = policy_fn(obs)
+            if noise_std > 0.0:
+                act = act + noise_std * jax.random.normal(k_t, act.shape, act.dtype)
+            act = jnp.clip(act, low, high)
+            state, out = env.step(state, act)
+            done = jnp.maximum(out.terminated, out.truncated) > 0
+            rec = (obs, act, out.reward, out.terminated > 0, out.truncated > 0, alive)
+            return (state, alive & ~done), rec
+
+        alive0 = jnp.ones((num_envs,), bool)
+        (_, alive_end), recs = jax.lax.scan(
+            body, (state, alive0), jax.random.split(k_noise, horizon)
+        )
+        return recs, alive_end
+
+    episodes: dict[str, list] = {k: [] for k in ("obs", "act", "rew", "term", "trunc")}
+    round_keys = jax.random.split(key, -(-num_episodes // num_envs))
+    for rk in round_keys:
+        recs, alive_end = jax.device_get(rollout(rk))
+        obs, act, rew, term, trunc, alive = (np.asarray(x) for x in recs)
+        for i in range(num_envs):
+            if len(episodes["obs"]) == num_episodes:
+                break
+            n = int(alive[:, i].sum())
+            tr = trunc[:n, i].copy()
+            if alive_end[i]:
+                tr[-1] = True  # ran out of steps without a done flag
+            episodes["obs"].append(obs[:n, i])
+            episodes["act"].append(act[:n, i])
+            episodes["rew"].append(rew[:n, i])
+            episodes["term"].append(term[:n, i])
+            episodes["trunc"].append(tr)
+
+    info = {
+        "collection": {
+            "noise_std": noise_std,
+            "num_envs": num_envs,
+            "episode_length": horizon,
+            "rounds": int(len(round_keys)),
+        }
+    }
+    info.update(extra or {})
+    return Demonstrations.from_episodes(
+        episodes["obs"],
+        episodes["act"],
+        episodes["rew"],
+        episodes["term"],
+        episodes["trunc"],
+        env_id=str(getattr(env, "name", "")),
+        backend=str(getattr(env, "backend", "")),
+        policy_source=policy_source,
+        action_low=low,
+        action_high=high,
+        extra=info,
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Minari interop (optional extra)
+# --------------------------------------------------------------------------------------
+
+_MINARI_TAG = "jaxpre-metadata-json:"
+
+
+def _import_minari():
+    try:
+        import minari
+    except ImportError as e:
+        raise ImportError(
+            "Minari interop needs the optional extra: pip install 'jaxpre[minari]'"
+        ) from e
+    return minari
+
+
+def to_minari(demos: Demonstrations, dataset_id: str):
+    """Write ``demos`` as a local Minari dataset and return it.
+
+    Minari episodes hold T+1 observations; we store none past the last step, so the
+    final observation is a copy of the last one (said in the description, which also
+    carries our metadata JSON). Atari frames are exported unstacked, as raw uint8
+    arrays (no JPEG or other lossy compression).
+    """
+    minari = _import_minari()
+    import gymnasium as gym
+    from minari.data_collector.episode_buffer import EpisodeBuffer
+
+    demos.validate()
+    row = demos.obs.shape[1:]
+    if demos.obs.dtype == np.uint8:
+        obs_space = gym.spaces.Box(0, 255, row, np.uint8)
+    else:
+        obs_space = gym.spaces.Box(-np.inf, np.inf, row, np.float32)
+    m = demos.metadata
+    if demos.discrete:
+        act_space = gym.spaces.Discrete(int(m["num_actions"]))
+    else:
+        shape = demos.action.shape[1:]
+        low = np.broadcast_to(np.asarray(m.get("action_low", -1.0), np.float32), shape)
+        high = np.broadcast_to(np.asarray(m.get("action_high", 1.0), np.float32), shape)
+        act_space = gym.spaces.Box(low.copy(), high.copy(), shape, np.float32)
+    buffers = []
+    for e, (s, n) in enumerate(zip(demos.episode_starts, demos.episode_lengths, strict=True)):
+        sl = slice(int(s), int(s + n))
+        obs = demos.obs[sl]
+        buffers.append(
+            EpisodeBuffer(
+                id=e,
+                observations=np.concatenate([obs, obs[-1:]], axis=0),
+                actions=demos.action[sl],
+                rewards=demos.reward[sl].astype(np.float64).tolist(),
+                terminations=demos.terminated[sl].tolist(),
+                truncations=demos.truncated[sl].tolist(),
+            )
+        )
+    description = (
+        f"jaxpre demonstrations of {m.get('env_id')} ({m.get('backend')}); the final "
+        f"observation of each episode repeats the last one. {_MINARI_TAG}"
+        + json.dumps(m, sort_keys=True)
+    )
+    return minari.create_dataset_from_buffers(
+        dataset_id=dataset_id,
+        buffer=buffers,
+        observation_space=obs_space,
+        action_space=act_space,
+        algorithm_name=m.get("policy_source") or "jaxpre expert",
+        description=description,
+    )
+
+
+def from_minari(dataset_id: str, **load_kwargs) -> Demonstrations:
+    """Read a Minari dataset (local, or downloaded by Minari) into Demonstrations.
+
+    The final observation of each Minari episode is dropped (we store s_t with a_t).
+    Metadata written by :func:`to_minari` is restored; otherwise it is rebuilt from the
+    dataset's spaces. ``load_kwargs`` are checked as in :func:`load`.
+    """
+    minari = _import_minari()
+    ds = minari.load_dataset(dataset_id)
+    description = getattr(ds.spec, "description", None) or ""
+    meta = None
+    if _MINARI_TAG in description:
+        meta = json.loads(description.split(_MINARI_TAG, 1)[1])
+    obs, act, rew, term, trunc = [], [], [], [], []
+    for ep in ds.iterate_episodes():
+        obs.append(np.asarray(ep.observations)[:-1])
+        act.append(np.asarray(ep.actions))
+        rew.append(np.asarray(ep.rewards, np.float32))
+        term.append(np.asarray(ep.terminations, bool))
+        trunc.append(np.asarray(ep.truncations, bool))
+    space = ds.action_space
+    num_actions = int(space.n) if hasattr(space, "n") else None
+    low = None if num_actions else np.asarray(space.low)
+    high = None if num_actions else np.asarray(space.high)
+    meta = meta or {}
+    demos = Demonstrations.from_episodes(
+        obs,
+        act,
+        rew,
+        term,
+        trunc,
+        env_id=meta.get("env_id", dataset_id),
+        backend=meta.get("backend", "minari"),
+        policy_source=meta.get("policy_source", f"minari:{dataset_id}"),
+        frame_stack=meta.get("frame_stack"),
+        num_actions=meta.get("num_actions", num_actions),
+        action_low=meta.get("action_low", low),
+        action_high=meta.get("action_high", high),
+        returns=meta.get("returns", {}).get("all"),
+        extra={**meta.get("extra", {}), "minari_dataset_id": dataset_id},
+    )
+    return demos.validate(**load_kwargs) if load_kwargs else demos

@@ -51,6 +51,7 @@ __all__ = [
     "Segments",
     "SegmentSampler",
     "collect",
+    "collect_host",
     "from_minari",
     "load",
     "make_segment_sampler",
@@ -820,6 +821,85 @@ def collect(
         policy_source=policy_source,
         action_low=low,
         action_high=high,
+        extra=info,
+    )
+
+
+def collect_host(
+    env: Any,
+    policy_fn: Callable[[np.ndarray], Any],
+    num_episodes: int,
+    *,
+    max_steps: int = 10_000_000,
+    policy_source: str = "",
+    env_id: str | None = None,
+    backend: str = "ale-py",
+    extra: dict | None = None,
+) -> Demonstrations:
+    """Collect Atari demonstrations from a host vector env (``jaxpre.envs.atari.HostAtari``).
+
+    ``env`` has ``obs`` (uint8 [E, K, H, W], oldest frame first), ``num_actions`` and
+    ``step(actions) -> (EnvStep(obs, reward, terminated, truncated), valid)`` with
+    gymnasium NEXT_STEP autoreset: steps with ``valid == False`` (the autoreset step,
+    whose action is ignored) are not transitions and are skipped. ``policy_fn`` maps the
+    stacked obs batch to int actions [E]. Only the newest frame of each observation is
+    stored (``frame_stack=K``); the sampler rebuilds the stacks, with zeros before an
+    episode's first frame. Episodes that were already running when ``env`` was handed in
+    are skipped, so every stored episode starts at a reset. Rewards and returns are the
+    env's (raw, unclipped for HostAtari). Episodes complete in env order of finishing.
+    """
+    if num_episodes < 1:
+        raise DemoError(f"num_episodes must be >= 1, got {num_episodes}")
+    obs = np.array(env.obs)  # copies: the env may reuse its buffers
+    num_envs, frame_stack = obs.shape[0], obs.shape[1]
+    first = np.asarray(getattr(env, "first", np.ones(num_envs, bool)), bool)
+    recording = first.copy()  # record an env only from a reset onwards
+    cur: list[dict[str, list]] = [{"o": [], "a": [], "r": [], "te": [], "tr": []} for _ in obs]
+    done_eps: list[dict[str, list]] = []
+    steps = 0
+    while len(done_eps) < num_episodes:
+        if steps >= max_steps:
+            raise DemoError(
+                f"collect_host: only {len(done_eps)} of {num_episodes} episodes ended within "
+                f"max_steps={max_steps}"
+            )
+        actions = np.asarray(policy_fn(obs)).astype(np.int32).reshape(num_envs)
+        out, valid = env.step(actions)
+        valid = np.asarray(valid, bool)
+        term, trunc = np.asarray(out.terminated, bool), np.asarray(out.truncated, bool)
+        reward = np.asarray(out.reward, np.float32)
+        for i in range(num_envs):
+            if not valid[i]:  # autoreset step: the new obs is a reset observation
+                recording[i] = True
+                continue
+            if not recording[i]:
+                continue
+            c = cur[i]
+            c["o"].append(obs[i, -1].copy())  # not a view that pins the whole batch
+            c["a"].append(actions[i])
+            c["r"].append(reward[i])
+            c["te"].append(term[i])
+            c["tr"].append(trunc[i])
+            if term[i] or trunc[i]:
+                done_eps.append(c)
+                cur[i] = {"o": [], "a": [], "r": [], "te": [], "tr": []}
+        obs = np.array(out.obs)
+        steps += 1
+    done_eps = done_eps[:num_episodes]
+    spec = getattr(env, "spec", None)
+    info = {"collection": {"num_envs": int(num_envs), "env_steps": int(steps)}}
+    info.update(extra or {})
+    return Demonstrations.from_episodes(
+        [np.stack(c["o"]) for c in done_eps],
+        [np.asarray(c["a"], np.int32) for c in done_eps],
+        [np.asarray(c["r"], np.float32) for c in done_eps],
+        [np.asarray(c["te"], bool) for c in done_eps],
+        [np.asarray(c["tr"], bool) for c in done_eps],
+        env_id=env_id if env_id is not None else str(getattr(spec, "game", "")),
+        backend=backend,
+        policy_source=policy_source,
+        frame_stack=int(frame_stack),
+        num_actions=int(env.num_actions),
         extra=info,
     )
 

@@ -6,6 +6,7 @@ import dataclasses
 import json
 import os
 import sys
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -490,6 +491,101 @@ def test_collect_real_brax_env(tmp_path):
     )
     e = D.load(d.save(tmp_path / "hc.npz"), env=env, segment_length=10)
     np.testing.assert_array_equal(e.obs, d.obs)
+
+
+class FakeHostAtari:
+    """HostAtari-like env: stacked uint8 frames, oldest first, NEXT_STEP autoreset."""
+
+    class Step(NamedTuple):
+        obs: np.ndarray
+        reward: np.ndarray
+        terminated: np.ndarray
+        truncated: np.ndarray
+
+    def __init__(self, num_envs=3, seed=0):
+        self.rng = np.random.default_rng(seed)
+        self.num_actions = 3
+        self.obs = np.zeros((num_envs, 4, 6, 5), np.uint8)
+        self.t = np.zeros(num_envs, int)
+        self.length = np.zeros(num_envs, int)
+        self.pending = np.zeros(num_envs, bool)
+        self.first = np.ones(num_envs, bool)
+        self.episodes = [[] for _ in range(num_envs)]  # per env: (stacked obs, action)
+        self.completed = []  # finished episodes, in order of finishing
+        for i in range(num_envs):
+            self._reset(i)
+
+    def _reset(self, i):
+        self.obs[i] = 0
+        self.obs[i, -1] = self.rng.integers(1, 256, (6, 5))
+        self.t[i], self.length[i] = 0, self.rng.integers(2, 7)
+
+    def step(self, actions):
+        n = len(actions)
+        valid = ~self.pending
+        reward, term, trunc = np.zeros(n, np.float32), np.zeros(n, bool), np.zeros(n, bool)
+        for i in range(n):
+            if self.pending[i]:  # the action is ignored, the env resets
+                self._reset(i)
+                self.pending[i] = False
+                continue
+            self.episodes[i].append((self.obs[i].copy(), int(actions[i])))
+            self.obs[i] = np.roll(self.obs[i], -1, axis=0)
+            self.obs[i, -1] = self.rng.integers(1, 256, (6, 5))
+            self.t[i] += 1
+            reward[i] = actions[i] + 0.5
+            if self.t[i] == self.length[i]:
+                term[i], trunc[i] = (True, False) if self.rng.random() < 0.5 else (False, True)
+                self.pending[i] = True
+                self.completed.append(self.episodes[i])
+                self.episodes[i] = []
+        self.first = ~valid
+        return self.Step(self.obs.copy(), reward, term, trunc), valid
+
+
+def test_collect_host_atari_rebuilds_the_stacks_the_env_gave():
+    env = FakeHostAtari()
+    policy = lambda obs: obs.reshape(len(obs), -1).astype(int).sum(1) % 3
+    d = D.collect_host(env, policy, 7, policy_source="fake", env_id="fakegame")
+    assert d.num_episodes == 7 and d.frame_stack == 4 and d.obs.shape[1:] == (6, 5)
+    assert d.metadata["num_actions"] == 3 and d.metadata["backend"] == "ale-py"
+    expected = env.completed[:7]
+    np.testing.assert_array_equal(d.episode_lengths, [len(e) for e in expected])
+    stacked = np.asarray(
+        D._gather(D.make_segment_sampler(d, 1, 1).arrays, jnp.arange(d.num_steps), 4)[0]
+    )
+    want_obs = np.concatenate([np.stack([o for o, _ in e]) for e in expected])
+    want_act = np.concatenate([[a for _, a in e] for e in expected])
+    np.testing.assert_array_equal(stacked, want_obs)
+    np.testing.assert_array_equal(d.action, want_act)
+    np.testing.assert_allclose(
+        d.metadata["returns"]["all"], [sum(a + 0.5 for _, a in e) for e in expected]
+    )
+    done = d.terminated | d.truncated
+    np.testing.assert_array_equal(np.flatnonzero(done), np.cumsum(d.episode_lengths) - 1)
+
+
+def test_collect_host_real_ale_matches_env_stacks():
+    """Real ale-py Breakout, one env: the rebuilt stacks equal what the env returned."""
+    pytest.importorskip("ale_py")
+    atari = pytest.importorskip("jaxpre.envs.atari")
+    env = atari.HostAtari(atari.AtariSpec(game="breakout", num_envs=1), seed=0)
+    assert np.all(env.obs[:, :3] == 0)  # ale-py at reset: 3 zero frames, oldest first
+    seen, real_step = [], env.step
+
+    def logged_step(actions):
+        obs_before = env.obs.copy()
+        out, valid = real_step(actions)
+        if valid[0]:
+            seen.append(obs_before[0])
+        return out, valid
+
+    env.step = logged_step
+    rng = np.random.default_rng(0)
+    d = D.collect_host(env, lambda o: rng.integers(0, env.num_actions, len(o)), 2)
+    env.close()
+    stacked = D._gather(D.make_segment_sampler(d, 1, 1).arrays, jnp.arange(d.num_steps), 4)[0]
+    np.testing.assert_array_equal(np.asarray(stacked), np.stack(seen))
 
 
 # ----------------------------------------------------------------------------------------

@@ -518,8 +518,11 @@ def _validate(
                 f"action shape {d.action.shape[1:]} does not match the env's action_size "
                 f"{int(action_size)}"
             )
-        low = -1.0 if action_low is None else action_low
-        high = 1.0 if action_high is None else action_high
+        # bounds: explicit argument > env attribute > the file's own metadata > [-1, 1]
+        low = action_low if action_low is not None else m.get("action_low")
+        high = action_high if action_high is not None else m.get("action_high")
+        low = -1.0 if low is None else low
+        high = 1.0 if high is None else high
         low = np.broadcast_to(np.asarray(low, np.float64), d.action.shape[1:])
         high = np.broadcast_to(np.asarray(high, np.float64), d.action.shape[1:])
         below = d.action < low - _BOUND_TOL
@@ -927,7 +930,7 @@ def to_minari(demos: Demonstrations, dataset_id: str):
     Minari episodes hold T+1 observations; we store none past the last step, so the
     final observation is a copy of the last one (said in the description, which also
     carries our metadata JSON). Atari frames are exported unstacked, as raw uint8
-    arrays (no JPEG or other lossy compression).
+    arrays (``jpeg_encoding=False``: Minari's default would store them as lossy JPEG).
     """
     minari = _import_minari()
     import gymnasium as gym
@@ -973,6 +976,8 @@ def to_minari(demos: Demonstrations, dataset_id: str):
         action_space=act_space,
         algorithm_name=m.get("policy_source") or "jaxpre expert",
         description=description,
+        data_format="hdf5",  # what the jaxpre[minari] extra installs
+        jpeg_encoding=False,  # minari 0.5.4 JPEG-encodes uint8 image spaces by default
     )
 
 
@@ -985,7 +990,10 @@ def from_minari(dataset_id: str, **load_kwargs) -> Demonstrations:
     """
     minari = _import_minari()
     ds = minari.load_dataset(dataset_id)
-    description = getattr(ds.spec, "description", None) or ""
+    description = getattr(ds.spec, "description", None)
+    if not description:
+        description = getattr(getattr(ds, "storage", None), "metadata", {}).get("description")
+    description = description or ""
     meta = None
     if _MINARI_TAG in description:
         meta = json.loads(description.split(_MINARI_TAG, 1)[1])

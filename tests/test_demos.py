@@ -256,7 +256,11 @@ def test_error_actions_out_of_bounds(tmp_path):
     act[3, 1] = 1.5
     path = write_raw(tmp_path / "e.npz", d, action=act)
     with pytest.raises(DemoError, match="1 action values lie outside"):
-        D.load(path)  # default bounds [-1, 1]
+        D.load(path)  # the file's own bounds, [-1, 1]
+    meta = {"action_low": -2.0, "action_high": 2.0}
+    assert D.load(write_raw(tmp_path / "f.npz", d, meta=meta, action=act)).num_episodes == 2
+    with pytest.raises(DemoError, match="outside the action bounds"):
+        D.load(tmp_path / "f.npz", action_low=-1.0, action_high=1.0)  # explicit bounds win
 
 
 def test_error_discrete_actions(tmp_path):

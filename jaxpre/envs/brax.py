@@ -1,0 +1,122 @@
+"""Vectorised Brax / MJX locomotion environments with termination kept apart from truncation.
+
+``make_env`` wraps a Brax env in an episode counter and a vmapped auto-reset. Unlike
+``brax.envs.wrappers.training.AutoResetWrapper``, ``step`` also returns the true next
+observation *before* the reset (``StepOut.next_obs``), so a time-limit step can bootstrap
+from the state it really reached. ``terminated`` (the MDP ended) and ``truncated`` (the
+1000-step time limit) stay separate all the way to the critic's target.
+
+As in Brax's own wrapper, a finished env restarts from the initial state it drew at the
+first ``reset`` (one random initial state per env): a fresh reset at every done would cost
+an extra ``mjx.forward`` per step. With many envs the starts stay diverse.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from brax import envs as brax_envs
+from flax import struct
+
+ENVS = ("halfcheetah", "hopper", "walker2d")
+BACKENDS = ("mjx", "generalized", "positional", "spring")
+
+
+@struct.dataclass
+class StepOut:
+    """What one vectorised step returns besides the new state (all arrays ``[num_envs]``)."""
+
+    next_obs: jax.Array  # s_{t+1} before any auto-reset, [num_envs, obs_size]
+    reward: jax.Array
+    terminated: jax.Array  # 1.0 where the MDP ended (no bootstrap)
+    truncated: jax.Array  # 1.0 where the time limit cut the episode (bootstrap)
+
+
+@struct.dataclass
+class EnvState:
+    """Batched env state: the Brax state plus the cached initial state used for resets."""
+
+    brax: object  # brax.envs.State, batched
+    first_pipeline_state: object
+    first_obs: jax.Array
+    steps: jax.Array  # [num_envs] int32, steps into the current episode
+
+    @property
+    def obs(self) -> jax.Array:
+        return self.brax.obs
+
+
+@dataclasses.dataclass(frozen=True)
+class VecEnv:
+    """A batch of ``num_envs`` copies of one Brax env, stepped together under jit/vmap."""
+
+    name: str
+    backend: str
+    num_envs: int
+    episode_length: int
+    env: object  # the unbatched brax env
+
+    @property
+    def observation_size(self) -> int:
+        return int(self.env.observation_size)
+
+    @property
+    def action_size(self) -> int:
+        return int(self.env.action_size)
+
+    action_low = -1.0
+    action_high = 1.0
+
+    def reset(self, key: jax.Array) -> EnvState:
+        keys = jax.random.split(key, self.num_envs)
+        s = jax.vmap(self.env.reset)(keys)
+        return EnvState(
+            brax=s,
+            first_pipeline_state=s.pipeline_state,
+            first_obs=s.obs,
+            steps=jnp.zeros(self.num_envs, jnp.int32),
+        )
+
+    def step(self, state: EnvState, action: jax.Array) -> tuple[EnvState, StepOut]:
+        if action.shape != (self.num_envs, self.action_size):
+            raise ValueError(
+                f"action must have shape {(self.num_envs, self.action_size)}, got {action.shape}"
+            )
+        s = jax.vmap(self.env.step)(state.brax, action)
+        steps = state.steps + 1
+        terminated = s.done.astype(jnp.float32)
+        truncated = jnp.where(steps >= self.episode_length, 1.0 - terminated, 0.0)
+        done = jnp.maximum(terminated, truncated)
+        out = StepOut(next_obs=s.obs, reward=s.reward, terminated=terminated, truncated=truncated)
+
+        def where_done(first, now):
+            d = jnp.reshape(done, (-1,) + (1,) * (now.ndim - 1))
+            return jnp.where(d > 0, first, now)
+
+        pipeline_state = jax.tree.map(where_done, state.first_pipeline_state, s.pipeline_state)
+        obs = where_done(state.first_obs, s.obs)
+        s = s.replace(
+            pipeline_state=pipeline_state, obs=obs, done=jnp.zeros_like(s.done), reward=s.reward
+        )
+        steps = jnp.where(done > 0, 0, steps)
+        return state.replace(brax=s, steps=steps), out
+
+
+def make_env(
+    name: str, *, backend: str = "mjx", num_envs: int = 1, episode_length: int = 1000
+) -> VecEnv:
+    """Build a vectorised Brax env. ``backend`` is always passed to Brax explicitly."""
+    if name not in ENVS:
+        raise ValueError(f"unknown env {name!r}: choose one of {', '.join(ENVS)}")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}: choose one of {', '.join(BACKENDS)}")
+    if num_envs < 1 or episode_length < 1:
+        raise ValueError(
+            f"num_envs and episode_length must be >= 1, got {num_envs}, {episode_length}"
+        )
+    env = brax_envs.get_environment(name, backend=backend)
+    return VecEnv(
+        name=name, backend=backend, num_envs=num_envs, episode_length=episode_length, env=env
+    )

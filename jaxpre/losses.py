@@ -1,0 +1,424 @@
+"""Pure loss functions of expert-demonstration pretraining, DDPG and ACER.
+
+Every function here is a plain array function: no flax, no optimiser, no state. Each is
+written for one example, one demonstration segment or one trajectory, with rlax-style names
+that carry the time index (``q_tm1``, ``r_t``, ``discount_t``); callers ``jax.vmap`` over
+batches. Shapes and dtypes are checked up front and a bad argument raises a ``ValueError``
+naming it.
+
+Paper map (Zhang and Ma, IJCAI 2018; equation labels of the paper source):
+
+* ``expert_advantage_sum``      X, the discounted expert advantage of one segment,
+  ``sum_k gamma^k mask_k (Q(s*_k, a*_k) - V(s*_k))``  (eqs. ``acte``, ``ve``, ``theoeq``).
+* ``expert_critic_hinge``       g_Q* (eq. ``wg``), as a loss: ``relu(-X)``.
+* ``expert_policy_term``        g_pi* (eq. ``thg``), as a loss: ``X`` minimised in theta.
+* ``ddpg_expert_loss`` / ``discrete_expert_loss``
+                                both terms fused, ``lambda_Q g_Q* + lambda_pi g_pi*``
+                                (eqs. ``pretrainq``, ``pretrainp``), stop-gradients included.
+* ``ddpg_critic_loss`` / ``ddpg_actor_loss``            g_Q and g_pi of DDPG.
+* ``retrace_targets``, ``acer_policy_loss``, ``acer_value_loss``, ``entropy``,
+  ``categorical_kl``, ``trust_region_projection``, ``trust_region_surrogate``
+                                g_Q and g_pi of ACER (Wang et al. 2016).
+
+Sign of the hinge. The paper prints ``g_Q* = grad [X]_+``. Read literally, that would push
+X further up when the constraint ``X >= 0`` already holds and do nothing when it is
+violated. The paper's own remark that for a random ACER policy and critic "g_Q* is always
+zero" only fits the constraint-violation reading, which is the default here: the critic loss
+``relu(-X)`` is exactly zero while ``X >= 0`` and raises X while ``X < 0``. Pass
+``literal_sign=True`` for the printed sign (loss ``-relu(X)``, i.e. ascent on ``[X]_+``),
+kept for ablations only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+__all__ = [
+    "ExpertLoss",
+    "TrustRegionOut",
+    "acer_policy_loss",
+    "acer_value_loss",
+    "categorical_kl",
+    "ddpg_actor_loss",
+    "ddpg_critic_loss",
+    "ddpg_expert_loss",
+    "discrete_expert_loss",
+    "entropy",
+    "expert_advantage_sum",
+    "expert_critic_hinge",
+    "expert_policy_term",
+    "retrace_targets",
+    "trust_region_projection",
+    "trust_region_surrogate",
+]
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def _check(name: str, x, ndim: int | None = None, shape: tuple | None = None, floating=True):
+    """Raise a ValueError naming ``name`` if ``x`` has the wrong rank, shape or dtype."""
+    if not hasattr(x, "shape") or not hasattr(x, "dtype"):
+        raise ValueError(f"{name} must be an array, got {type(x).__name__}")
+    if ndim is not None and x.ndim != ndim:
+        raise ValueError(f"{name} must have rank {ndim}, got shape {tuple(x.shape)}")
+    if shape is not None and tuple(x.shape) != tuple(shape):
+        raise ValueError(f"{name} must have shape {tuple(shape)}, got {tuple(x.shape)}")
+    if floating is True and not jnp.issubdtype(x.dtype, jnp.floating):
+        raise ValueError(f"{name} must be a floating-point array, got dtype {x.dtype}")
+    if floating is False and not jnp.issubdtype(x.dtype, jnp.integer):
+        raise ValueError(f"{name} must be an integer array, got dtype {x.dtype}")
+
+
+def _check_scalar(name: str, x):
+    if jnp.ndim(x) != 0:
+        raise ValueError(f"{name} must be a scalar, got shape {jnp.shape(x)}")
+
+
+# ------------------------------------------------------------------ expert terms
+
+
+class ExpertLoss(NamedTuple):
+    """The fused pretraining loss and its parts (all scalars)."""
+
+    loss: jax.Array  # lambda_q * hinge + lambda_pi * policy, the thing to differentiate
+    hinge: jax.Array  # critic hinge value (unweighted)
+    policy: jax.Array  # expert policy term value, mean X (unweighted)
+    x: jax.Array  # mean over segments of X, the discounted expert advantage
+
+
+def expert_advantage_sum(q_t: jax.Array, v_t: jax.Array, mask_t: jax.Array, gamma) -> jax.Array:
+    """X of one demonstration segment: ``sum_k gamma^k mask_k (q_k - v_k)``.
+
+    Args:
+      q_t: ``[L]`` critic values Q(s*_k, a*_k) of the expert's actions.
+      v_t: ``[L]`` state values V(s*_k) under the learned policy.
+      mask_t: ``[L]`` 1 for real steps, 0 for steps past the episode's end.
+      gamma: scalar discount used inside the segment (k counts from the segment's start).
+    """
+    _check("q_t", q_t, ndim=1)
+    _check("v_t", v_t, shape=q_t.shape)
+    _check("mask_t", mask_t, shape=q_t.shape)
+    _check_scalar("gamma", gamma)
+    k = jnp.arange(q_t.shape[0], dtype=q_t.dtype)
+    weights = jnp.asarray(gamma, q_t.dtype) ** k * mask_t
+    return jnp.sum(weights * (q_t - v_t))
+
+
+def expert_critic_hinge(
+    x: jax.Array, *, per_segment: bool = False, literal_sign: bool = False
+) -> jax.Array:
+    """The critic hinge over a batch ``x`` of per-segment X values (shape ``[B]``).
+
+    Default (``per_segment=False``) is the paper's placement, the hinge outside the
+    expectation: ``relu(-mean(x))``. ``per_segment=True`` gives ``mean(relu(-x))``.
+    Value and gradient are exactly zero while the constraint holds. ``literal_sign=True``
+    returns the printed sign for ablation: ``-relu(mean(x))`` (or its per-segment form).
+    """
+    _check("x", x, ndim=1)
+    if literal_sign:
+        return -(jnp.mean(jax.nn.relu(x)) if per_segment else jax.nn.relu(jnp.mean(x)))
+    return jnp.mean(jax.nn.relu(-x)) if per_segment else jax.nn.relu(-jnp.mean(x))
+
+
+def expert_policy_term(x: jax.Array) -> jax.Array:
+    """The expert policy term over a batch ``x`` of X values: ``mean(x)``, minimised.
+
+    Its gradient in the policy parameters is ``-grad_theta (-X) = grad_theta X``; a descent
+    step therefore follows ``g_pi* = -grad_theta X`` (eq. ``thg``) and raises V on expert
+    states. Callers make ``x`` depend on the policy only (critic stopped).
+    """
+    _check("x", x, ndim=1)
+    return jnp.mean(x)
+
+
+def _combine(x_critic, x_policy, lambda_q, lambda_pi, per_segment, literal_sign) -> ExpertLoss:
+    hinge = expert_critic_hinge(x_critic, per_segment=per_segment, literal_sign=literal_sign)
+    policy = expert_policy_term(x_policy)
+    loss = lambda_q * hinge + lambda_pi * policy
+    return ExpertLoss(loss=loss, hinge=hinge, policy=policy, x=jnp.mean(x_policy))
+
+
+def ddpg_expert_loss(
+    critic_params,
+    actor_params,
+    critic_fn: Callable,
+    actor_fn: Callable,
+    obs: jax.Array,
+    action: jax.Array,
+    mask: jax.Array,
+    gamma,
+    lambda_q=1.0,
+    lambda_pi=1.0,
+    *,
+    per_segment: bool = False,
+    literal_sign: bool = False,
+) -> ExpertLoss:
+    """Both pretraining terms for a deterministic policy, fused into one scalar loss.
+
+    ``V(s) = Q(s, pi(s))``. The hinge sees the critic only (the policy's action is
+    stopped); the policy term sees the policy only (critic parameters are stopped), so its
+    gradient is the gamma-weighted deterministic policy gradient at expert states.
+
+    Args:
+      critic_params, actor_params: parameter pytrees; ``jax.grad`` over both.
+      critic_fn: ``critic_fn(params, obs [..., O], action [..., A]) -> q [...]``.
+      actor_fn: ``actor_fn(params, obs [..., O]) -> action [..., A]``.
+      obs: ``[B, L, O]`` expert states; action: ``[B, L, A]`` expert actions.
+      mask: ``[B, L]`` 1 for real steps, 0 past an episode's end.
+      gamma, lambda_q, lambda_pi: scalars (may be traced).
+    """
+    _check("obs", obs, ndim=3)
+    _check("action", action, ndim=3)
+    _check("mask", mask, shape=obs.shape[:2])
+    if action.shape[:2] != obs.shape[:2]:
+        raise ValueError(f"action must have shape {obs.shape[:2]} + (A,), got {action.shape}")
+    pi_a = actor_fn(actor_params, obs)
+    q_expert = critic_fn(critic_params, obs, action)
+    v_critic = critic_fn(critic_params, obs, jax.lax.stop_gradient(pi_a))
+    v_policy = critic_fn(jax.lax.stop_gradient(critic_params), obs, pi_a)
+    x_fn = jax.vmap(expert_advantage_sum, in_axes=(0, 0, 0, None))
+    x_critic = x_fn(q_expert, v_critic, mask, gamma)
+    x_policy = x_fn(jax.lax.stop_gradient(q_expert), v_policy, mask, gamma)
+    return _combine(x_critic, x_policy, lambda_q, lambda_pi, per_segment, literal_sign)
+
+
+def discrete_expert_loss(
+    q_values: jax.Array,
+    logits: jax.Array,
+    action: jax.Array,
+    mask: jax.Array,
+    gamma,
+    lambda_q=1.0,
+    lambda_pi=1.0,
+    *,
+    per_segment: bool = False,
+    literal_sign: bool = False,
+) -> ExpertLoss:
+    """Both pretraining terms for a softmax policy, on network outputs.
+
+    ``V(s) = sum_a pi(a|s) Q(s, a)``. Stop-gradients sit on the outputs, so a network whose
+    Q and policy heads share a torso still sends the hinge only through Q and the policy
+    term only through pi: the policy term's gradient is ``sum_a grad pi(a|s*) Q(s*, a)``
+    weighted by ``-gamma^k``.
+
+    Args:
+      q_values: ``[B, L, A]`` Q(s*, .); logits: ``[B, L, A]`` policy logits at s*.
+      action: ``[B, L]`` integer expert actions; mask: ``[B, L]``.
+    """
+    _check("q_values", q_values, ndim=3)
+    _check("logits", logits, shape=q_values.shape)
+    _check("action", action, shape=q_values.shape[:2], floating=False)
+    _check("mask", mask, shape=q_values.shape[:2])
+    pi = jax.nn.softmax(logits, axis=-1)
+    q_a = jnp.take_along_axis(q_values, action[..., None], axis=-1)[..., 0]
+    v_critic = jnp.sum(jax.lax.stop_gradient(pi) * q_values, axis=-1)
+    v_policy = jnp.sum(pi * jax.lax.stop_gradient(q_values), axis=-1)
+    x_fn = jax.vmap(expert_advantage_sum, in_axes=(0, 0, 0, None))
+    x_critic = x_fn(q_a, v_critic, mask, gamma)
+    x_policy = x_fn(jax.lax.stop_gradient(q_a), v_policy, mask, gamma)
+    return _combine(x_critic, x_policy, lambda_q, lambda_pi, per_segment, literal_sign)
+
+
+# -------------------------------------------------------------------------- DDPG
+
+
+def ddpg_critic_loss(
+    q_tm1: jax.Array,
+    r_t: jax.Array,
+    terminated_t: jax.Array,
+    q_t: jax.Array,
+    gamma,
+    *,
+    stop_target_gradients: bool = True,
+) -> jax.Array:
+    """Squared TD error of one transition, ``0.5 (r + gamma (1 - term) q_t - q_tm1)^2``.
+
+    ``q_t`` is the target critic at (s_t, target_actor(s_t)). Only termination cuts the
+    bootstrap: a time-limit truncation is *not* passed here, so a truncated step still
+    bootstraps from the true next state.
+    """
+    for name, v in (("q_tm1", q_tm1), ("r_t", r_t), ("terminated_t", terminated_t), ("q_t", q_t)):
+        _check(name, v, ndim=0)
+    _check_scalar("gamma", gamma)
+    target = r_t + gamma * (1.0 - terminated_t) * q_t
+    if stop_target_gradients:
+        target = jax.lax.stop_gradient(target)
+    return 0.5 * (target - q_tm1) ** 2
+
+
+def ddpg_actor_loss(q_pi: jax.Array) -> jax.Array:
+    """Deterministic policy-gradient loss of one state, ``-Q(s, pi(s))``.
+
+    Differentiate with the critic parameters held fixed; the chain rule then gives
+    ``-grad_a Q(s, a)|_{a=pi(s)} grad_theta pi(s)``.
+    """
+    _check("q_pi", q_pi, ndim=0)
+    return -q_pi
+
+
+# -------------------------------------------------------------------------- ACER
+
+
+def retrace_targets(
+    q_a_t: jax.Array,
+    v_t: jax.Array,
+    r_t: jax.Array,
+    discount_t: jax.Array,
+    rho_t: jax.Array,
+) -> jax.Array:
+    """Retrace targets Q^ret of one trajectory, by a reverse scan.
+
+    ``Q^ret_t = r_t + discount_t (min(1, rho_{t+1}) (Q^ret_{t+1} - Q(s_{t+1}, a_{t+1}))
+    + V(s_{t+1}))``, started from ``Q^ret_T = V(s_T)`` (the bootstrap).
+
+    Args:
+      q_a_t: ``[T]`` Q(s_t, a_t) for t = 0..T-1.
+      v_t: ``[T+1]`` V(s_t) = sum_a pi(a|s_t) Q(s_t, a) for t = 0..T (last is the bootstrap).
+      r_t: ``[T]`` rewards. discount_t: ``[T]`` gamma, or 0 where the episode ended at t.
+      rho_t: ``[T]`` importance ratios pi(a_t|s_t) / mu(a_t|s_t).
+    Returns: ``[T]`` targets, without gradient.
+    """
+    _check("q_a_t", q_a_t, ndim=1)
+    t = q_a_t.shape[0]
+    _check("v_t", v_t, shape=(t + 1,))
+    _check("r_t", r_t, shape=(t,))
+    _check("discount_t", discount_t, shape=(t,))
+    _check("rho_t", rho_t, shape=(t,))
+    c_t = jnp.minimum(1.0, rho_t)
+
+    def body(q_ret_next, xs):
+        r, d, c, q_a, v = xs
+        q_ret = r + d * q_ret_next
+        # value carried to step t-1: c_t (Q^ret_t - Q(s_t, a_t)) + V(s_t)
+        return c * (q_ret - q_a) + v, q_ret
+
+    _, q_ret = jax.lax.scan(
+        body, v_t[-1], (r_t, discount_t, c_t, q_a_t, v_t[:-1]), reverse=True
+    )
+    return jax.lax.stop_gradient(q_ret)
+
+
+def acer_policy_loss(
+    logits_t: jax.Array,
+    a_t: jax.Array,
+    mu_t: jax.Array,
+    q_t: jax.Array,
+    q_ret_t: jax.Array,
+    c=10.0,
+) -> jax.Array:
+    """ACER's truncated importance-sampling policy loss with bias correction, per step.
+
+    ``-[min(c, rho_t) log pi(a_t) (Q^ret_t - V_t)
+       + sum_a pi(a) [1 - c / rho(a)]_+ log pi(a) (Q(a) - V_t)]``,
+    with ``rho(a) = pi(a) / mu(a)``. Gradients flow only through ``log pi`` of ``logits_t``
+    (the weights, Q and V are constants), so its gradient is minus ACER's g^acer.
+
+    Args:
+      logits_t: ``[T, A]`` policy logits. a_t: ``[T]`` integer actions taken.
+      mu_t: ``[T, A]`` behaviour policy probabilities. q_t: ``[T, A]`` critic values.
+      q_ret_t: ``[T]`` Retrace targets. c: truncation threshold (scalar).
+    Returns: ``[T]`` per-step losses.
+    """
+    _check("logits_t", logits_t, ndim=2)
+    t, _ = logits_t.shape
+    _check("a_t", a_t, shape=(t,), floating=False)
+    _check("mu_t", mu_t, shape=logits_t.shape)
+    _check("q_t", q_t, shape=logits_t.shape)
+    _check("q_ret_t", q_ret_t, shape=(t,))
+    _check_scalar("c", c)
+    log_pi = jax.nn.log_softmax(logits_t, axis=-1)
+    pi = jax.lax.stop_gradient(jnp.exp(log_pi))
+    q = jax.lax.stop_gradient(q_t)
+    v = jnp.sum(pi * q, axis=-1)
+    rho = pi / jnp.maximum(mu_t, 1e-8)
+    rho_a = jnp.take_along_axis(rho, a_t[:, None], axis=-1)[:, 0]
+    log_pi_a = jnp.take_along_axis(log_pi, a_t[:, None], axis=-1)[:, 0]
+    adv_ret = jax.lax.stop_gradient(q_ret_t) - v
+    main = jnp.minimum(c, rho_a) * log_pi_a * adv_ret
+    coef = jax.nn.relu(1.0 - c / jnp.maximum(rho, 1e-8)) * pi
+    bias = jnp.sum(jax.lax.stop_gradient(coef) * log_pi * (q - v[:, None]), axis=-1)
+    return -(main + bias)
+
+
+def acer_value_loss(q_a_t: jax.Array, q_ret_t: jax.Array) -> jax.Array:
+    """Per-step value loss ``0.5 (Q^ret_t - Q(s_t, a_t))^2``, the target held fixed."""
+    _check("q_a_t", q_a_t, ndim=1)
+    _check("q_ret_t", q_ret_t, shape=q_a_t.shape)
+    return 0.5 * (jax.lax.stop_gradient(q_ret_t) - q_a_t) ** 2
+
+
+def entropy(logits: jax.Array) -> jax.Array:
+    """Entropy of softmax(logits) over the last axis. The bonus is ``-cost * entropy``."""
+    _check("logits", logits)
+    if logits.ndim < 1:
+        raise ValueError("logits must have rank >= 1")
+    log_p = jax.nn.log_softmax(logits, axis=-1)
+    return -jnp.sum(jnp.exp(log_p) * log_p, axis=-1)
+
+
+def categorical_kl(p_logits: jax.Array, q_logits: jax.Array) -> jax.Array:
+    """KL(softmax(p_logits) || softmax(q_logits)) over the last axis."""
+    _check("p_logits", p_logits)
+    _check("q_logits", q_logits, shape=p_logits.shape)
+    log_p = jax.nn.log_softmax(p_logits, axis=-1)
+    log_q = jax.nn.log_softmax(q_logits, axis=-1)
+    return jnp.sum(jnp.exp(log_p) * (log_p - log_q), axis=-1)
+
+
+def trust_region_projection(g: jax.Array, k: jax.Array, delta) -> jax.Array:
+    """ACER's closed-form trust-region step for one example (Wang et al., eq. 12).
+
+    ``z* = g - max(0, (k.g - delta) / |k|^2) k`` solves
+    ``min_z 0.5 |g - z|^2  s.t.  k.z <= delta``, with ``g`` the ascent direction in the
+    distribution statistics and ``k`` the gradient of KL(avg policy || policy) there.
+    Unchanged when the constraint is slack (``k.g <= delta``).
+    """
+    _check("g", g, ndim=1)
+    _check("k", k, shape=g.shape)
+    _check_scalar("delta", delta)
+    kg = jnp.dot(k, g)
+    kk = jnp.dot(k, k)
+    scale = jax.nn.relu(kg - delta) / jnp.maximum(kk, 1e-12)
+    return g - scale * k
+
+
+class TrustRegionOut(NamedTuple):
+    surrogate: jax.Array  # scalar; its gradient in the params is minus the projected step
+    loss: jax.Array  # scalar, the unprojected loss value (for logging)
+    kl: jax.Array  # scalar, mean KL(avg || policy)
+
+
+def trust_region_surrogate(
+    loss_fn: Callable[[jax.Array], jax.Array],
+    logits: jax.Array,
+    avg_logits: jax.Array,
+    delta,
+) -> TrustRegionOut:
+    """Back-propagate a policy loss through ACER's trust region on the logits.
+
+    ``loss_fn(logits [N, A]) -> [N]`` gives each example's policy loss (for descent, the
+    entropy bonus included if wanted). Per example n, ``g_n = -d loss_n / d logits_n`` is the
+    ascent direction, ``k_n = d KL(avg_n || pi_n) / d logits_n``, and ``z_n`` their
+    projection (``trust_region_projection``); the constraint holds per example, as in
+    Wang et al. The surrogate ``-mean_n stop_gradient(z_n) . logits_n`` has as gradient in
+    the network parameters minus the mean projected step, so descent on it takes that step.
+    """
+    _check("logits", logits, ndim=2)
+    _check("avg_logits", avg_logits, shape=logits.shape)
+    _check_scalar("delta", delta)
+    n = logits.shape[0]
+    lg = jax.lax.stop_gradient(logits)
+    per_example, vjp = jax.vjp(loss_fn, lg)
+    _check("loss_fn(logits)", per_example, shape=(n,))
+    (dloss,) = vjp(jnp.ones_like(per_example))
+    avg = jax.lax.stop_gradient(avg_logits)
+    k = jax.grad(lambda z: jnp.sum(categorical_kl(avg, z)))(lg)
+    z = jax.vmap(trust_region_projection, in_axes=(0, 0, None))(-dloss, k, delta)
+    surrogate = -jnp.sum(jax.lax.stop_gradient(z) * logits) / n
+    kl = jnp.mean(categorical_kl(avg, lg))
+    return TrustRegionOut(surrogate=surrogate, loss=jnp.mean(per_example), kl=kl)

@@ -204,15 +204,17 @@ class HostAtari:
 
 
 def make_xla_env(spec: AtariSpec, seed: int = 0):
-    """ALE's FFI interface for jitted acting: returns ``(env, handle, reset_fn, step_fn)``.
+    """ALE's FFI interface for jitted acting: returns ``(env, handle, obs, step_fn)``.
 
-    ``handle`` is a uint8[8] array to thread through the jitted program (the calls have
-    side effects on the C++ env; keep the handle in the carried state so XLA orders them).
-    ``step_fn(handle, actions_int32) -> (handle, (obs, reward_int32, term, trunc, info))``.
-    Same NEXT_STEP semantics as :class:`HostAtari`. The python ``env`` object must be kept
-    alive while the handle is in use.
+    The env is reset from Python with ``seed`` exactly as :class:`HostAtari` does, so both
+    interfaces see the same episodes. ``obs`` is the reset observation. ``handle`` is a
+    uint8[8] array to thread through the jitted program (the FFI calls have side effects on
+    the C++ env; carrying the handle orders them).
+    ``step_fn(handle, actions_int32) -> (handle, (obs, reward_int32, term, trunc, info))``,
+    with the same NEXT_STEP semantics as :class:`HostAtari`. Keep ``env`` alive while the
+    handle is in use.
     """
     env = make_vector_env(spec)
-    env.reset(seed=int(seed))
-    handle, reset_fn, step_fn = env.xla()
-    return env, handle, reset_fn, step_fn
+    obs, _ = env.reset(seed=int(seed))
+    handle, _, step_fn = env.xla()
+    return env, handle, obs, step_fn

@@ -1,0 +1,684 @@
+"""ACER (Wang et al. 2016) for discrete Atari, with the paper's expert pretraining.
+
+Layout (DESIGN.md): a static :class:`ACERConfig` (shapes, loop lengths), a traced
+:class:`ACERHyper` pytree (every scalar a sweep may vmap over), a learner state
+:class:`ACERState` (flax.struct), and pure functions:
+
+* :func:`init` -> ``ACERState``
+* :func:`act` -> sampled actions and the behaviour probabilities mu (jitted)
+* :func:`update_step` -> one ACER update on a ``SeqBatch`` ``[B, T]`` (on-policy rollout
+  *and* replay share it), plus the fused expert loss while ``step < pretrain_updates``
+* :func:`make_fns` -> the jitted pieces (act, update, replay add, replay sample), built once
+  per config; :func:`iteration` -> one ACER iteration: add the rollout to the replay, one
+  on-policy update, then ``Poisson(replay_ratio)`` replay updates, all through the *same*
+  compiled ``update`` (see :func:`make_fns` for why the update loop is on the host)
+* :func:`host_rollout` (host loop over ``HostAtari``) or :func:`make_fused_rollout`
+  (acting through ALE's ``.xla()`` inside one jitted ``scan``; identical rollouts)
+* :func:`train_acer` -> the host driver.
+
+Pretraining (paper, section 4): during the first ``hyper.pretrain_updates`` updates the
+gradient of ``jaxpre.losses.discrete_expert_loss`` on a batch of demonstration segments is
+added to ACER's gradient. The trust region projects only ACER's own policy gradient; the
+expert gradient is added unprojected, as the paper says. The phase switch is a traced
+``lax.cond`` on ``state.step < hyper.pretrain_updates``: one compiled program for both
+phases, and the expert forward pass is skipped once pretraining is over.
+
+Episode boundaries: steps with ``valid == 0`` (the NEXT_STEP autoreset step, see
+:mod:`jaxpre.envs.atari`) are masked from every loss and get rho = 0, which cuts the
+Retrace trace there; ``discount = gamma * (1 - terminated)``, so truncated steps bootstrap
+from V of the final observation.
+
+Choices not fixed by either paper (documented defaults, all switchable): RMSProp
+(decay 0.99, eps 1e-5) and ``value_coef = 0.5`` and ``max_grad_norm = 10`` as in the
+OpenAI baselines ACER; the entropy bonus is part of the policy objective that the trust
+region projects (as in Wang et al.'s eq. 12 implementation in baselines); constant lr.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from jaxpre import acer_replay, losses
+from jaxpre.acer_replay import ReplayState, SeqBatch
+from jaxpre.envs import atari
+from jaxpre.networks import AtariCNN
+
+# --------------------------------------------------------------------------------------
+# Configuration
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ACERConfig:
+    """Static settings: anything that sets a shape, a loop length or a code path."""
+
+    game: str = "breakout"
+    num_envs: int = 16  # Wang et al.: 16 actor-learner threads
+    rollout_len: int = 20  # k = 20 step rollouts
+    replay_frames_per_env: int = 5000  # the paper's only change from Wang et al.
+    replay_ratio: float = 4.0  # mean of the Poisson number of replay updates per rollout
+    replay_start: int = 0  # steps per env stored before replay updates start (beyond T+4)
+    total_frames: int = 10_000_000  # emulator frames (= env steps * frameskip)
+    hidden: int = 512
+    trust_region: bool = True
+    rms_decay: float = 0.99
+    rms_eps: float = 1e-5
+    demo_batch: int = 16  # demonstration segments per update while pretraining
+    demo_len: int = 20  # length of each demonstration segment
+    hinge_per_segment: bool = False
+    # environment (see jaxpre.envs.atari.AtariSpec)
+    sticky: float = 0.25
+    max_episode_frames: int = 108_000
+    noop_max: int = 30
+    episodic_life: bool = False
+    use_fire_reset: bool = False
+    env_threads: int = 0
+    fused_env: bool = False  # act through ALE's .xla() inside the jitted iteration
+
+    def __post_init__(self):
+        atari.rom_name(self.game)
+        if self.rollout_len < 1 or self.num_envs < 1:
+            raise ValueError("rollout_len and num_envs must be >= 1")
+        if self.replay_frames_per_env < self.rollout_len + 8:
+            raise ValueError(
+                f"replay_frames_per_env ({self.replay_frames_per_env}) must be at least "
+                f"rollout_len + 8 ({self.rollout_len + 8})"
+            )
+
+    @property
+    def env_spec(self) -> atari.AtariSpec:
+        return atari.AtariSpec(
+            game=self.game,
+            num_envs=self.num_envs,
+            repeat_action_probability=self.sticky,
+            max_num_frames_per_episode=self.max_episode_frames,
+            noop_max=self.noop_max,
+            episodic_life=self.episodic_life,
+            use_fire_reset=self.use_fire_reset,
+            num_threads=self.env_threads,
+        )
+
+    @property
+    def frames_per_iteration(self) -> int:
+        return self.num_envs * self.rollout_len * 4  # frameskip 4
+
+    @property
+    def num_iterations(self) -> int:
+        return max(1, self.total_frames // self.frames_per_iteration)
+
+
+@struct.dataclass
+class ACERHyper:
+    """Traced hyperparameters: a pytree of scalars (vmap-able, no recompilation)."""
+
+    lr: float = 7e-4
+    gamma: float = 0.99
+    entropy_cost: float = 0.001
+    c: float = 10.0  # importance weight truncation
+    delta: float = 1.0  # trust region
+    avg_decay: float = 0.99  # average policy network: avg <- d * avg + (1 - d) * params
+    value_coef: float = 0.5
+    max_grad_norm: float = 10.0
+    lambda_q: float = 1.0
+    lambda_pi: float = 1.0
+    pretrain_updates: int = 0  # expert loss during the first N updates (0: no pretraining)
+
+    def as_arrays(self) -> ACERHyper:
+        """Every field as a 0-d array (ints as int32), so jit never specialises on them."""
+        return jax.tree.map(
+            lambda x: jnp.asarray(x, jnp.int32 if isinstance(x, int) else jnp.float32), self
+        )
+
+
+PAPER_GAMES = ("airraid", "breakout", "carnival", "crazyclimber", "gopher")
+
+
+def preset(game: str, **overrides) -> tuple[ACERConfig, ACERHyper]:
+    """The paper's ACER settings for one of its five games.
+
+    Zhang & Ma: entropy 0.001, gamma 0.99, c 10, trust region as in Wang et al. (delta 1,
+    average-network decay 0.99), replay of 5000 frames per thread, lambda_Q = lambda_pi = 1,
+    gradient clipping while pretraining. Wang et al.: 16 threads, 20-step rollouts, replay
+    ratio 4. The paper gives no ACER pretraining length; 30000 updates reuses its DDPG
+    setting (switch it off with ``pretrain_updates=0``). Overrides go to whichever of the
+    two dataclasses has the field.
+    """
+    name = atari.rom_name(game).replace("_", "")
+    cfg_fields = {f.name for f in dataclasses.fields(ACERConfig)}
+    hyp_fields = {f.name for f in dataclasses.fields(ACERHyper)}
+    unknown = set(overrides) - cfg_fields - hyp_fields
+    if unknown:
+        raise ValueError(f"unknown ACER settings: {sorted(unknown)}")
+    cfg = ACERConfig(game=name, **{k: v for k, v in overrides.items() if k in cfg_fields})
+    hyp = ACERHyper(
+        **{"pretrain_updates": 30_000, **{k: v for k, v in overrides.items() if k in hyp_fields}}
+    )
+    return cfg, hyp
+
+
+PRESETS: dict[str, tuple[ACERConfig, ACERHyper]] = {g: preset(g) for g in PAPER_GAMES}
+
+
+# --------------------------------------------------------------------------------------
+# State
+# --------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class ACERState:
+    params: Any
+    avg_params: Any
+    opt_state: Any
+    step: chex.Array  # int32: number of updates done (on-policy + replay)
+    key: chex.Array
+
+
+def make_network(config: ACERConfig, num_actions: int) -> AtariCNN:
+    return AtariCNN(num_actions=num_actions, hidden=config.hidden)
+
+
+def make_optimizer(config: ACERConfig) -> optax.GradientTransformation:
+    return optax.inject_hyperparams(optax.rmsprop)(
+        learning_rate=7e-4, decay=config.rms_decay, eps=config.rms_eps
+    )
+
+
+def init(config: ACERConfig, num_actions: int, key) -> ACERState:
+    net = make_network(config, num_actions)
+    k_init, k_state = jax.random.split(key)
+    params = net.init(k_init, jnp.zeros((1, *atari.OBS_SHAPE), jnp.uint8))
+    opt_state = make_optimizer(config).init(params)
+    return ACERState(
+        params=params,
+        avg_params=params,
+        opt_state=opt_state,
+        step=jnp.zeros((), jnp.int32),
+        key=k_state,
+    )
+
+
+def act(net: AtariCNN, params, obs, key):
+    """Samples actions for uint8 obs [E, 4, 84, 84]. Returns (action int32 [E], mu [E, A])."""
+    logits, _ = net.apply(params, obs)
+    action = jax.random.categorical(key, logits).astype(jnp.int32)
+    return action, jax.nn.softmax(logits)
+
+
+# --------------------------------------------------------------------------------------
+# Losses and the update
+# --------------------------------------------------------------------------------------
+
+
+class ACERMetrics(NamedTuple):
+    loss: chex.Array
+    policy_loss: chex.Array
+    value_loss: chex.Array
+    entropy: chex.Array
+    kl_avg: chex.Array
+    q_ret: chex.Array
+    rho: chex.Array
+    grad_norm: chex.Array
+    pretraining: chex.Array
+    expert_loss: chex.Array
+    expert_hinge: chex.Array
+    expert_policy: chex.Array
+    expert_x: chex.Array
+
+
+def _masked_mean(x, mask):
+    return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+def acer_targets(logits, q, batch: SeqBatch, hyper: ACERHyper):
+    """Per-step quantities from network outputs [B, T+1, A] (no gradients through them).
+
+    Returns dict with pi [B,T+1,A], v [B,T+1], q_a [B,T], rho [B,T] (0 on invalid steps),
+    q_ret [B,T].
+    """
+    t = batch.action.shape[1]
+    pi = jax.nn.softmax(logits)
+    v = jnp.sum(pi * q, -1)
+    q_a = jnp.take_along_axis(q[:, :t], batch.action[..., None], -1)[..., 0]
+    pi_a = jnp.take_along_axis(pi[:, :t], batch.action[..., None], -1)[..., 0]
+    mu_a = jnp.take_along_axis(batch.mu, batch.action[..., None], -1)[..., 0]
+    rho = pi_a / jnp.maximum(mu_a, 1e-8) * batch.valid
+    discount = hyper.gamma * batch.discount
+    q_ret = jax.vmap(losses.retrace_targets)(q_a, v, batch.reward, discount, rho)
+    return jax.lax.stop_gradient(dict(pi=pi, v=v, q_a=q_a, rho=rho, q_ret=q_ret))
+
+
+def acer_loss(params, avg_params, net, batch: SeqBatch, hyper: ACERHyper, trust_region: bool):
+    """ACER's surrogate loss on a [B, T] batch (its gradient is ACER's update direction).
+
+    The policy part (truncated IS with bias correction, minus the entropy bonus) is a
+    function of the logits; with ``trust_region`` its per-step gradient w.r.t. the logits is
+    projected by ``losses.trust_region_surrogate`` against the average network before
+    backprop. Both parts are means over valid steps.
+    """
+    b, t = batch.action.shape
+    logits, q = net.apply(params, batch.obs)
+    tg = acer_targets(logits, q, batch, hyper)
+    mask = batch.valid.reshape(-1)
+    n_valid = jnp.maximum(jnp.sum(mask), 1.0)
+    a_flat = batch.action.reshape(-1)
+    mu_flat = batch.mu.reshape(b * t, -1)
+    q_flat = jax.lax.stop_gradient(q[:, :t]).reshape(b * t, -1)
+    q_ret_flat = tg["q_ret"].reshape(-1)
+
+    def per_step(lg):  # [B*T, A] -> ([B*T] masked loss, parts)
+        pl = losses.acer_policy_loss(lg, a_flat, mu_flat, q_flat, q_ret_flat, hyper.c)
+        ent = losses.entropy(lg)
+        return mask * (pl - hyper.entropy_cost * ent), (pl, ent)
+
+    lg = logits[:, :t].reshape(b * t, -1)
+    _, (pl, ent) = per_step(jax.lax.stop_gradient(lg))
+    if trust_region:
+        avg_logits = net.apply(avg_params, batch.obs[:, :t])[0].reshape(b * t, -1)
+        tr = losses.trust_region_surrogate(lambda x: per_step(x)[0], lg, avg_logits, hyper.delta)
+        pol_sur = tr.surrogate * (b * t) / n_valid  # trust_region_surrogate means over B*T
+        kl = tr.kl
+    else:
+        pol_sur = jnp.sum(per_step(lg)[0]) / n_valid
+        kl = jnp.zeros(())
+    q_a = jnp.take_along_axis(q[:, :t], batch.action[..., None], -1)[..., 0]
+    vl = jax.vmap(losses.acer_value_loss)(q_a, tg["q_ret"])
+    value_loss = _masked_mean(vl, batch.valid)
+    total = pol_sur + hyper.value_coef * value_loss  # differentiated (projected policy part)
+    objective = jnp.sum(pl * mask - hyper.entropy_cost * ent * mask) / n_valid
+    aux = dict(
+        loss=objective + hyper.value_coef * value_loss,  # the unprojected loss value
+        policy_loss=jnp.sum(pl * mask) / n_valid,
+        value_loss=value_loss,
+        entropy=jnp.sum(ent * mask) / n_valid,
+        kl_avg=kl,
+        q_ret=_masked_mean(tg["q_ret"], batch.valid),
+        rho=_masked_mean(tg["rho"], batch.valid),
+    )
+    return total, aux
+
+
+def expert_loss(params, net, demo, hyper: ACERHyper, hinge_per_segment: bool = False):
+    """The paper's fused discrete expert loss on demonstration segments ``demo``
+    (``jaxpre.demos.Segments``: obs uint8 [B, L, 4, 84, 84], action [B, L], mask [B, L])."""
+    logits, q = net.apply(params, demo.obs)
+    out = losses.discrete_expert_loss(
+        q,
+        logits,
+        demo.action.astype(jnp.int32),
+        demo.mask.astype(jnp.float32),
+        hyper.gamma,
+        hyper.lambda_q,
+        hyper.lambda_pi,
+        per_segment=hinge_per_segment,
+    )
+    return out.loss, out
+
+
+_TRACES = {"update_step": 0}
+
+
+def trace_counts() -> dict[str, int]:
+    """How many times the python bodies were traced (a test asserts they compile once)."""
+    return dict(_TRACES)
+
+
+def update_step(
+    config: ACERConfig,
+    net: AtariCNN,
+    state: ACERState,
+    batch: SeqBatch,
+    demo,
+    hyper: ACERHyper,
+) -> tuple[ACERState, ACERMetrics]:
+    """One ACER update (+ expert gradient while pretraining).
+
+    ``demo`` is a ``Segments`` batch, a zero-argument callable returning one (sampled only
+    inside the pretraining branch), or None (no demonstrations: no expert branch at all).
+    """
+    _TRACES["update_step"] += 1
+    (_, aux), g = jax.value_and_grad(acer_loss, has_aux=True)(
+        state.params, state.avg_params, net, batch, hyper, config.trust_region
+    )
+    pretraining = state.step < hyper.pretrain_updates
+    if demo is not None:
+
+        def with_expert(params):
+            d = demo() if callable(demo) else demo
+            (el, out), ge = jax.value_and_grad(expert_loss, has_aux=True)(
+                params, net, d, hyper, config.hinge_per_segment
+            )
+            return ge, jnp.stack([el, out.hinge, out.policy, out.x])
+
+        def without(params):
+            return jax.tree.map(jnp.zeros_like, params), jnp.zeros((4,))
+
+        ge, ex = jax.lax.cond(pretraining, with_expert, without, state.params)
+        g = jax.tree.map(jnp.add, g, ge)
+    else:
+        ex = jnp.zeros((4,))
+        pretraining = jnp.zeros((), bool)
+    gnorm = optax.tree.norm(g)
+    scale = jnp.minimum(1.0, hyper.max_grad_norm / jnp.maximum(gnorm, 1e-12))
+    g = jax.tree.map(lambda x: x * scale, g)
+    hp = {**state.opt_state.hyperparams, "learning_rate": jnp.asarray(hyper.lr, jnp.float32)}
+    opt_state = state.opt_state._replace(hyperparams=hp)
+    updates, opt_state = make_optimizer(config).update(g, opt_state, state.params)
+    params = optax.apply_updates(state.params, updates)
+    avg_params = optax.incremental_update(params, state.avg_params, 1.0 - hyper.avg_decay)
+    metrics = ACERMetrics(
+        grad_norm=gnorm,
+        pretraining=pretraining.astype(jnp.float32),
+        expert_loss=ex[0],
+        expert_hinge=ex[1],
+        expert_policy=ex[2],
+        expert_x=ex[3],
+        **{**aux, "loss": aux["loss"] + ex[0]},
+    )
+    new = state.replace(params=params, avg_params=avg_params, opt_state=opt_state)
+    return new.replace(step=state.step + 1), metrics
+
+
+# --------------------------------------------------------------------------------------
+# One iteration: rollout -> replay -> 1 + Poisson(replay_ratio) updates, one program
+# --------------------------------------------------------------------------------------
+
+
+class Rollout(NamedTuple):
+    """One rollout of T steps in E envs, as the host loop or the fused acting produce it.
+
+    obs uint8 [E, T+1, 4, 84, 84] (last: bootstrap obs), first bool [E, T+1] (obs is a reset
+    obs), action int32 [E, T], reward float32 [E, T] (clipped), discount float32 [E, T]
+    (1 - terminated), valid float32 [E, T], mu float32 [E, T, A].
+    """
+
+    obs: chex.Array
+    first: chex.Array
+    action: chex.Array
+    reward: chex.Array
+    discount: chex.Array
+    valid: chex.Array
+    mu: chex.Array
+
+    def batch(self) -> SeqBatch:
+        return SeqBatch(self.obs, self.action, self.reward, self.discount, self.valid, self.mu)
+
+
+DemoSampler = Callable[[Any, chex.Array], Any]  # (demo_arrays, key) -> Segments
+
+
+class ACERFns(NamedTuple):
+    """The jitted pieces of an ACER iteration (built once per config by :func:`make_fns`).
+
+    act(params, obs, key, t) -> (action, mu); update(state, batch, demo_arrays, hyper) ->
+    (state, metrics); add(replay, ...) -> replay (donated); sample(replay, key) -> SeqBatch;
+    num_replay(key) -> Poisson(replay_ratio) draw.
+    """
+
+    act: Callable
+    update: Callable
+    add: Callable
+    sample: Callable
+    num_replay: Callable
+
+
+@functools.lru_cache(maxsize=8)
+def make_fns(
+    config: ACERConfig, num_actions: int, sample_demos: DemoSampler | None = None
+) -> ACERFns:
+    """Builds (and caches, so each config compiles once per process) the jitted functions.
+
+    ``sample_demos(demo_arrays, key)`` (e.g. ``jaxpre.demos.SegmentSampler.apply``) draws
+    one demonstration batch per update, only inside the pretraining branch.
+
+    Why updates are called from the host and not from a ``fori_loop`` inside one program:
+    on XLA:CPU (jax 0.10.2) convolution *gradients* inside a while loop run ~30x slower
+    than the same computation at top level (measured: 3.1 s vs 0.11 s for one CNN backward
+    pass on 84 frames), so a loop of updates in one program is much slower on CPU. Acting
+    (forward only) in a ``scan`` is unaffected; see :func:`make_fused_rollout`.
+    """
+    net = make_network(config, num_actions)
+    t = config.rollout_len
+
+    def update(state, batch, demo_arrays, hyper):
+        key, k_d = jax.random.split(state.key)
+        state = state.replace(key=key)
+        demo = None
+        if sample_demos is not None:
+            demo = lambda: sample_demos(demo_arrays, k_d)
+        state, m = update_step(config, net, state, batch, demo, hyper)
+        return state, m._asdict()
+
+    def add(replay, rollout: Rollout):
+        return acer_replay.add(
+            replay,
+            rollout.obs[:, :t, -1],
+            rollout.first[:, :t],
+            rollout.action,
+            rollout.reward,
+            rollout.discount,
+            rollout.valid > 0,
+            rollout.mu,
+        )
+
+    ratio = float(config.replay_ratio)
+    return ACERFns(
+        act=jax.jit(lambda p, o, k, i: act(net, p, o, jax.random.fold_in(k, i))),
+        update=jax.jit(update),
+        add=jax.jit(add, donate_argnums=(0,)),
+        sample=jax.jit(lambda r, k: acer_replay.sample(r, k, t)[0]),
+        num_replay=jax.jit(lambda k: jax.random.poisson(k, ratio)),
+    )
+
+
+def iteration(
+    fns: ACERFns,
+    config: ACERConfig,
+    state: ACERState,
+    replay: ReplayState,
+    rollout: Rollout,
+    demo_arrays,
+    hyper: ACERHyper,
+):
+    """One ACER iteration (Wang et al. Alg. 1): store the rollout, one on-policy update on it,
+    then ``Poisson(replay_ratio)`` replay updates on sequences sampled from the store, all
+    through the same compiled ``update``. Returns (state, replay, metrics): metrics are the
+    mean over this iteration's updates, plus ``updates``."""
+    replay = fns.add(replay, rollout)
+    state, m = fns.update(state, rollout.batch(), demo_arrays, hyper)
+    ms = [m]
+    count = int(replay.count)
+    lo = max(0, count - config.replay_frames_per_env + acer_replay.STACK - 1)
+    if (
+        config.replay_ratio > 0
+        and count - 1 - config.rollout_len >= lo
+        and (count >= config.replay_start)
+    ):
+        n = int(fns.num_replay(jax.random.fold_in(state.key, 1)))
+        for i in range(n):
+            batch = fns.sample(replay, jax.random.fold_in(state.key, 2 + i))
+            state, m = fns.update(state, batch, demo_arrays, hyper)
+            ms.append(m)
+    metrics = {k: np.mean([float(x[k]) for x in ms]) for k in ms[0]}
+    metrics["updates"] = len(ms)
+    return state, replay, metrics
+
+
+# --------------------------------------------------------------------------------------
+# Fused variant: acting through ALE's .xla() inside the same program
+# --------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class EnvCarry:
+    handle: chex.Array  # uint8 [8], ALE's FFI handle
+    obs: chex.Array  # uint8 [E, 4, 84, 84]
+    first: chex.Array  # bool [E]
+    valid: chex.Array  # bool [E], whether the next step is a real transition
+    ep_return: chex.Array  # float32 [E], raw
+    ep_length: chex.Array  # int32 [E]
+
+
+def init_env_carry(config: ACERConfig, seed: int):
+    """Starts the ALE for fused acting. Returns (env, EnvCarry, step_fn); keep ``env`` alive."""
+    env, handle, obs, step_fn = atari.make_xla_env(config.env_spec, seed=seed)
+    e = config.num_envs
+    carry = EnvCarry(
+        handle=handle,
+        obs=jnp.asarray(obs),
+        first=jnp.ones((e,), bool),
+        valid=jnp.ones((e,), bool),
+        ep_return=jnp.zeros((e,), jnp.float32),
+        ep_length=jnp.zeros((e,), jnp.int32),
+    )
+    return env, carry, step_fn
+
+
+def _fused_rollout(config, net, step_fn, params, env: EnvCarry, key, t0):
+    def body(env, i):
+        action, mu = act(net, params, env.obs, jax.random.fold_in(key, t0 + i))
+        handle, (obs, r, term, trunc, _) = step_fn(env.handle, action)
+        r = r.astype(jnp.float32)
+        valid = env.valid
+        done = term | trunc
+        ep_return = env.ep_return + jnp.where(valid, r, 0.0)
+        ep_length = env.ep_length + valid.astype(jnp.int32)
+        rec = dict(
+            obs=env.obs,
+            first=env.first,
+            action=action,
+            reward=atari.clip_reward(r),
+            discount=1.0 - term.astype(jnp.float32),
+            valid=valid.astype(jnp.float32),
+            mu=mu,
+            done=done,
+            ep_return=ep_return,
+            ep_length=ep_length,
+        )
+        env = EnvCarry(
+            handle=handle,
+            obs=obs,
+            first=~valid,
+            valid=~done,
+            ep_return=jnp.where(done, 0.0, ep_return),
+            ep_length=jnp.where(done, 0, ep_length),
+        )
+        return env, rec
+
+    env, rec = jax.lax.scan(body, env, jnp.arange(config.rollout_len))
+    sw = lambda x: jnp.swapaxes(x, 0, 1)  # [T, E] -> [E, T]
+    rollout = Rollout(
+        obs=jnp.concatenate([sw(rec["obs"]), env.obs[:, None]], 1),
+        first=jnp.concatenate([sw(rec["first"]), env.first[:, None]], 1),
+        action=sw(rec["action"]),
+        reward=sw(rec["reward"]),
+        discount=sw(rec["discount"]),
+        valid=sw(rec["valid"]),
+        mu=sw(rec["mu"]),
+    )
+    episodes = dict(done=rec["done"], ret=rec["ep_return"], length=rec["ep_length"])
+    return env, rollout, episodes
+
+
+def make_fused_rollout(config: ACERConfig, num_actions: int, step_fn):
+    """``rollout(params, env_carry, key, t0) -> (env_carry, Rollout, episodes)``: T steps of
+    acting in the ALE through its ``.xla()`` FFI, as one jitted ``scan``; step i samples with
+    ``fold_in(key, t0 + i)``, like :func:`host_rollout`, so both give identical rollouts.
+    ``episodes`` holds [T, E] ``done`` flags and raw ``ret`` / ``length`` of episodes ending
+    there."""
+    net = make_network(config, num_actions)
+    return jax.jit(lambda p, env, k, t0: _fused_rollout(config, net, step_fn, p, env, k, t0))
+
+
+# --------------------------------------------------------------------------------------
+# Host driver
+# --------------------------------------------------------------------------------------
+
+
+def host_rollout(env: atari.HostAtari, act_fn, params, key, t0: int, rollout_len: int):
+    """Runs ``rollout_len`` steps of the host env. Returns a numpy :class:`Rollout`."""
+    obs, first, action, reward, disc, valid, mu = ([] for _ in range(7))
+    for i in range(rollout_len):
+        obs.append(env.obs)
+        first.append(env.first)
+        a, m = act_fn(params, env.obs, key, t0 + i)
+        a = np.asarray(a)
+        st, v = env.step(a)
+        action.append(a)
+        reward.append(atari.clip_reward(st.reward))
+        disc.append(1.0 - st.terminated.astype(np.float32))
+        valid.append(v.astype(np.float32))
+        mu.append(np.asarray(m))
+    obs.append(env.obs)
+    first.append(env.first)
+    st = lambda xs: np.stack(xs, 1)
+    return Rollout(st(obs), st(first), st(action), st(reward), st(disc), st(valid), st(mu))
+
+
+def train_acer(
+    config: ACERConfig,
+    hyper: ACERHyper,
+    seed: int = 0,
+    demos=None,
+    run_dir=None,
+    num_iterations: int | None = None,
+    progress_fn: Callable[[int, dict], None] | None = None,
+):
+    """Trains ACER on ``config.game``; returns (state, history list of metric dicts).
+
+    ``demos``: None, or a ``jaxpre.demos.SegmentSampler`` (uint8 frame-stacked obs
+    [B, L, 4, 84, 84]); its ``apply`` draws a fresh demonstration batch per update while
+    ``step < hyper.pretrain_updates``.
+    """
+    del run_dir
+    key = jax.random.PRNGKey(seed)
+    k_init, k_act = jax.random.split(key)
+    spec = config.env_spec
+    a = atari.num_actions(config.game)
+    sample_demos = demos.apply if demos is not None else None
+    demo_arrays = demos.arrays if demos is not None else None
+    fns = make_fns(config, a, sample_demos)
+    state = init(config, a, k_init)
+    replay = acer_replay.init(config.num_envs, config.replay_frames_per_env, a)
+    hyper = hyper.as_arrays()
+    n_iter = config.num_iterations if num_iterations is None else int(num_iterations)
+    t = config.rollout_len
+    if config.fused_env:
+        env_obj, carry, step_fn = init_env_carry(config, seed)
+        rollout_fn = make_fused_rollout(config, a, step_fn)
+    else:
+        env = atari.HostAtari(spec, seed=seed)
+    history, returns = [], []
+    t0 = time.time()
+    for it in range(n_iter):
+        if config.fused_env:
+            carry, rollout, eps = rollout_fn(state.params, carry, k_act, it * t)
+            done = np.asarray(eps["done"])
+            ep_ret = np.asarray(eps["ret"])[done].tolist()
+        else:
+            rollout = host_rollout(env, fns.act, state.params, k_act, it * t, t)
+            ep_ret, _ = env.pop_completed()
+        returns.extend(ep_ret)
+        state, replay, m = iteration(fns, config, state, replay, rollout, demo_arrays, hyper)
+        m["frames"] = (it + 1) * config.frames_per_iteration
+        m["episodes"] = len(returns)
+        m["episode_return"] = float(np.mean(ep_ret)) if ep_ret else float("nan")
+        m["fps"] = m["frames"] / max(time.time() - t0, 1e-9)
+        history.append(m)
+        if progress_fn is not None:
+            progress_fn(it, m)
+    if config.fused_env:
+        del env_obj
+    else:
+        env.close()
+    return state, history

@@ -1,0 +1,287 @@
+"""ACER agent: end to end on Breakout (tiny), reference update, determinism, trace count."""
+
+import dataclasses
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxpre import acer_replay
+from jaxpre.acer_replay import SeqBatch
+from jaxpre.agents import acer
+from jaxpre.demos import Demonstrations, make_segment_sampler
+from jaxpre.envs import atari
+
+# 2 envs x 5-step rollouts x 12 iterations = 120 env steps per run.
+TINY = acer.ACERConfig(
+    game="breakout",
+    num_envs=2,
+    rollout_len=5,
+    replay_frames_per_env=24,
+    replay_ratio=2.0,
+    hidden=32,
+    env_threads=1,
+    max_episode_frames=240,  # force episode ends (truncations) inside the short runs
+)
+ITERS = 12
+HYPER = acer.ACERHyper(pretrain_updates=6)
+
+
+@pytest.fixture(scope="module")
+def demos():
+    rng = np.random.default_rng(0)
+    eps = [rng.integers(0, 256, size=(n, 84, 84), dtype=np.uint8) for n in (9, 7)]
+    d = Demonstrations.from_episodes(
+        eps,
+        [rng.integers(0, 4, size=len(e)) for e in eps],
+        [np.zeros(len(e)) for e in eps],
+        frame_stack=4,
+        num_actions=4,
+        env_id="breakout",
+    )
+    return make_segment_sampler(d, segment_length=4, batch_size=3)
+
+
+def _finite(history):
+    for m in history:
+        for k, v in m.items():
+            if k != "episode_return":
+                assert np.isfinite(v), (k, v)
+
+
+def test_unknown_game_is_a_clear_error():
+    with pytest.raises(ValueError, match="unknown Atari game"):
+        acer.ACERConfig(game="pong")
+    with pytest.raises(ValueError, match="unknown Atari game"):
+        acer.preset("montezuma")
+    with pytest.raises(ValueError, match="unknown ACER settings"):
+        acer.preset("breakout", learning_rate=1.0)
+
+
+def test_presets_hold_the_paper_settings():
+    assert set(acer.PRESETS) == {"airraid", "breakout", "carnival", "crazyclimber", "gopher"}
+    for game, (cfg, hyp) in acer.PRESETS.items():
+        assert atari.rom_name(cfg.game) == atari.rom_name(game)
+        assert (cfg.rollout_len, cfg.replay_frames_per_env, cfg.replay_ratio) == (20, 5000, 4)
+        assert (hyp.entropy_cost, hyp.gamma, hyp.c, hyp.delta) == (0.001, 0.99, 10.0, 1.0)
+        assert (hyp.avg_decay, hyp.lambda_q, hyp.lambda_pi) == (0.99, 1.0, 1.0)
+        assert cfg.trust_region and cfg.sticky == 0.25 and cfg.max_episode_frames == 108_000
+
+
+def test_end_to_end_with_demos_deterministic_and_compiled_once(demos):
+    before = acer.trace_counts()["update_step"]
+    s1, h1 = acer.train_acer(TINY, HYPER, seed=1, demos=demos, num_iterations=ITERS)
+    after_first = acer.trace_counts()["update_step"]
+    s2, h2 = acer.train_acer(TINY, HYPER, seed=1, demos=demos, num_iterations=ITERS)
+    # one trace for both phases (pretraining and after), all updates, and both runs
+    assert after_first - before == 1
+    assert acer.trace_counts()["update_step"] == after_first
+    _finite(h1)
+    assert h1[-1]["frames"] == ITERS * 2 * 5 * 4
+    assert int(s1.step) == sum(m["updates"] for m in h1) > ITERS  # replay updates happened
+    pre = [m["pretraining"] for m in h1]
+    assert pre[0] == 1.0 and pre[-1] == 0.0  # crossed the end of pretraining
+    assert any(m["expert_loss"] != 0.0 or m["expert_hinge"] != 0.0 for m in h1)
+    assert h1[-1]["expert_x"] == 0.0  # expert branch off after pretraining
+    assert sum(m["episodes"] > 0 for m in h1) > 0
+    # determinism for a fixed seed
+    for a, b in zip(jax.tree.leaves(s1), jax.tree.leaves(s2), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert [m["loss"] for m in h1] == [m["loss"] for m in h2]
+    # a different seed gives a different run
+    s3, _ = acer.train_acer(TINY, HYPER, seed=2, demos=demos, num_iterations=2)
+    assert not np.array_equal(
+        np.asarray(jax.tree.leaves(s3.params)[0]), np.asarray(jax.tree.leaves(s1.params)[0])
+    )
+
+
+def test_end_to_end_without_demos():
+    cfg = dataclasses.replace(TINY, fused_env=True)  # also exercises ALE's .xla() acting
+    state, hist = acer.train_acer(cfg, HYPER, seed=0, demos=None, num_iterations=8)
+    _finite(hist)
+    assert all(m["pretraining"] == 0.0 and m["expert_loss"] == 0.0 for m in hist)
+    assert int(state.step) == sum(m["updates"] for m in hist)
+
+
+def test_xla_rollout_equals_host_rollout():
+    cfg = TINY
+    fns = acer.make_fns(cfg, 4)
+    state = acer.init(cfg, 4, jax.random.PRNGKey(0))
+    key = jax.random.PRNGKey(3)
+    env = atari.HostAtari(cfg.env_spec, seed=4)
+    xenv, carry, step_fn = acer.init_env_carry(cfg, 4)
+    fused = acer.make_fused_rollout(cfg, 4, step_fn)
+    invalid = 0
+    for it in range(14):
+        r1 = acer.host_rollout(env, fns.act, state.params, key, it * 5, 5)
+        carry, r2, _ = fused(state.params, carry, key, it * 5)
+        for f in r1._fields:
+            np.testing.assert_array_equal(getattr(r1, f), np.asarray(getattr(r2, f)), f)
+        invalid += int((r1.valid == 0).sum())
+    assert invalid > 0  # the comparison covered autoreset steps
+    env.close()
+    del xenv
+
+
+# ------------------------------------------------------------------ reference update
+
+
+def _fixed_batch(num_actions=4, b=2, t=6, seed=0):
+    rng = np.random.default_rng(seed)
+    obs = rng.integers(0, 256, size=(b, t + 1, 4, 84, 84), dtype=np.uint8)
+    valid = np.ones((b, t), np.float32)
+    discount = np.ones((b, t), np.float32)
+    discount[0, 2] = 0.0  # termination at t=2 ...
+    valid[0, 3] = 0.0  # ... followed by the ignored autoreset step
+    valid[1, 4] = 0.0  # truncation at t=3 of env 1: bootstrap, then a masked step
+    return SeqBatch(
+        obs=jnp.asarray(obs),
+        action=jnp.asarray(rng.integers(0, num_actions, size=(b, t)), jnp.int32),
+        reward=jnp.asarray(rng.choice([-1.0, 0.0, 1.0], size=(b, t)), jnp.float32),
+        discount=jnp.asarray(discount),
+        valid=jnp.asarray(valid),
+        mu=jnp.asarray(rng.dirichlet(np.ones(num_actions) * 0.7, size=(b, t)), jnp.float32),
+    )
+
+
+def _reference_loss(params, net, batch, h):
+    """ACER's loss written out step by step (Wang et al. 2016, eqs. 5-9), no vmap/scan."""
+    sg = jax.lax.stop_gradient
+    logits, q = net.apply(params, batch.obs)
+    b, t = batch.action.shape
+    pol_terms, val_terms, n = [], [], 0.0
+    for i in range(b):
+        pi = [jax.nn.softmax(logits[i, s]) for s in range(t + 1)]
+        v = [sg(jnp.dot(pi[s], q[i, s])) for s in range(t + 1)]
+        qa = [sg(q[i, s, batch.action[i, s]]) for s in range(t)]
+        rho = []
+        for s in range(t):
+            a = batch.action[i, s]
+            r_ = sg(pi[s][a]) / batch.mu[i, s, a]
+            rho.append(r_ if float(batch.valid[i, s]) > 0 else 0.0)  # trace cut on invalid
+        # Q^ret_s = r_s + gamma_s [min(1, rho_{s+1}) (Q^ret_{s+1} - Q_{s+1}) + V_{s+1}],
+        # Q^ret of the last step bootstraps from V(s_T).
+        q_ret = [None] * t
+        for s in reversed(range(t)):
+            gam = h.gamma * batch.discount[i, s]
+            if s == t - 1:
+                nxt = v[t]
+            else:
+                nxt = jnp.minimum(1.0, rho[s + 1]) * (q_ret[s + 1] - qa[s + 1]) + v[s + 1]
+            q_ret[s] = batch.reward[i, s] + gam * nxt
+        for s in range(t):
+            if float(batch.valid[i, s]) == 0.0:
+                continue
+            n += 1.0
+            a = batch.action[i, s]
+            logp = jax.nn.log_softmax(logits[i, s])
+            p = sg(pi[s])
+            rho_all = p / batch.mu[i, s]
+            main = jnp.minimum(h.c, rho_all[a]) * logp[a] * (q_ret[s] - v[s])
+            corr = 0.0
+            for aa in range(logits.shape[-1]):
+                w = max(0.0, 1.0 - h.c / float(rho_all[aa])) * p[aa]
+                corr = corr + w * logp[aa] * sg(q[i, s, aa] - v[s])
+            ent = -jnp.sum(jnp.exp(logp) * logp)
+            pol_terms.append(-(main + corr) - h.entropy_cost * ent)
+            val_terms.append(0.5 * (sg(q_ret[s]) - q[i, s, a]) ** 2)
+    return sum(pol_terms) / n + h.value_coef * sum(val_terms) / n
+
+
+@pytest.mark.parametrize("trust_region", [False, True])
+def test_update_equals_reference_without_trust_region(trust_region):
+    # trust_region=True with a huge delta must equal no trust region: the projection is off.
+    cfg = dataclasses.replace(TINY, trust_region=trust_region)
+    h = acer.ACERHyper(c=1.0, delta=1e9, lr=1e-3, max_grad_norm=1e6, avg_decay=0.9)
+    net = acer.make_network(cfg, 4)
+    state = acer.init(cfg, 4, jax.random.PRNGKey(0))
+    batch = _fixed_batch()
+    new, m = jax.jit(lambda s, bt, hh: acer.update_step(cfg, net, s, bt, None, hh))(
+        state, batch, h.as_arrays()
+    )
+    ref_loss, ref_g = jax.value_and_grad(_reference_loss)(state.params, net, batch, h)
+    np.testing.assert_allclose(float(m.loss), float(ref_loss), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        float(m.policy_loss - h.entropy_cost * m.entropy + h.value_coef * m.value_loss),
+        float(ref_loss),
+        rtol=1e-5,
+        atol=1e-6,
+    )
+    g_norm = float(np.sqrt(sum(np.sum(np.square(x)) for x in jax.tree.leaves(ref_g))))
+    np.testing.assert_allclose(float(m.grad_norm), g_norm, rtol=1e-4)
+    # RMSProp (decay 0.99, eps 1e-5 inside the sqrt, as TF/baselines) from zero second
+    # moments, then the average network
+    for p0, g, p1, avg in zip(
+        jax.tree.leaves(state.params),
+        jax.tree.leaves(ref_g),
+        jax.tree.leaves(new.params),
+        jax.tree.leaves(new.avg_params),
+        strict=True,
+    ):
+        g = np.asarray(g, np.float64)
+        expect = np.asarray(p0) - 1e-3 * g / np.sqrt(0.01 * g * g + 1e-5)  # eps in sqrt (TF)
+        np.testing.assert_allclose(np.asarray(p1), expect, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(
+            np.asarray(avg), 0.9 * np.asarray(p0) + 0.1 * np.asarray(p1), rtol=1e-5, atol=1e-7
+        )
+    assert int(new.step) == 1
+
+
+def test_trust_region_changes_the_step_when_active():
+    cfg = TINY
+    net = acer.make_network(cfg, 4)
+    state = acer.init(cfg, 4, jax.random.PRNGKey(0))
+    # an average network far from the current one, so the KL constraint binds
+    state = state.replace(avg_params=jax.tree.map(lambda x: x + 0.05 * jnp.sign(x), state.params))
+    batch = _fixed_batch()
+    up = jax.jit(lambda s, hh: acer.update_step(cfg, net, s, batch, None, hh)[1])
+    loose = up(state, acer.ACERHyper(c=1.0, delta=1e9).as_arrays())
+    tight = up(state, acer.ACERHyper(c=1.0, delta=1e-6).as_arrays())
+    assert float(loose.kl_avg) > 0
+    assert float(tight.grad_norm) != pytest.approx(float(loose.grad_norm), rel=1e-3)
+    assert float(tight.loss) == pytest.approx(float(loose.loss), rel=1e-5)  # same loss value
+
+
+def test_retrace_is_cut_at_invalid_steps():
+    """Data after an autoreset step must not change targets before it."""
+    cfg = TINY
+    net = acer.make_network(cfg, 4)
+    state = acer.init(cfg, 4, jax.random.PRNGKey(0))
+    batch = _fixed_batch()
+    h = acer.ACERHyper().as_arrays()
+    logits, q = net.apply(state.params, batch.obs)
+    tg = acer.acer_targets(logits, q, batch, h)
+    # env 1 has its masked step at t=4: change rewards at t >= 4 there
+    b2 = batch._replace(reward=batch.reward.at[1, 4:].add(5.0))
+    tg2 = acer.acer_targets(logits, q, b2, h)
+    np.testing.assert_array_equal(tg["q_ret"][1, :4], tg2["q_ret"][1, :4])
+    assert not np.allclose(tg["q_ret"][1, 4:], tg2["q_ret"][1, 4:])
+    assert float(tg["rho"][1, 4]) == 0.0
+    # env 0 terminates at t=2: Q^ret_2 is its reward alone
+    assert float(tg["q_ret"][0, 2]) == pytest.approx(float(batch.reward[0, 2]))
+
+
+def test_replay_feeds_the_update_with_sequences_of_the_right_form():
+    fns = acer.make_fns(TINY, 4)
+    rs = acer_replay.init(2, TINY.replay_frames_per_env, 4)
+    state = acer.init(TINY, 4, jax.random.PRNGKey(0))
+    env = atari.HostAtari(TINY.env_spec, seed=0)
+    ros = []
+    for it in range(3):
+        ro = acer.host_rollout(env, fns.act, state.params, jax.random.PRNGKey(1), it * 5, 5)
+        rs = fns.add(rs, ro)
+        ros.append(ro)
+    env.close()
+    batch = fns.sample(rs, jax.random.PRNGKey(0))
+    assert jax.tree.map(lambda x: (x.shape, x.dtype), batch) == jax.tree.map(
+        lambda x: (jnp.shape(x), jnp.asarray(x).dtype), ro.batch()
+    )
+    # reconstructed stacks of a stored rollout are the env's own (the last one has no
+    # bootstrap stored yet, so take the second rollout, logical steps 5..10)
+    b, _ = acer_replay.gather(rs, jnp.arange(2), jnp.full(2, 5), 5)
+    for f in SeqBatch._fields:
+        np.testing.assert_array_equal(np.asarray(getattr(b, f)), getattr(ros[1].batch(), f), f)

@@ -1,2 +1,3 @@
 """jaxpre: expert-demonstration pretraining for actor-critic RL in JAX."""
+
 __version__ = "0.1.0"

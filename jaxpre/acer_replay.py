@@ -174,3 +174,11 @@ def sample(state: ReplayState, key, seq_len: int, batch_size: int | None = None)
         env_idx = jax.random.randint(k_env, (batch_size,), 0, state.num_envs)
     start = jax.random.randint(k_start, (batch_size,), lo, jnp.maximum(hi, lo) + 1)
     return gather(state, env_idx, start, seq_len)
+
+
+def mark_last_invalid(state: ReplayState) -> ReplayState:
+    """Marks the newest stored step invalid (used when the env restarts, e.g. on resume,
+    so the step whose successor observation was never stored is masked out)."""
+    slot = (state.count - 1) % state.capacity
+    ok = state.count > 0
+    return state.replace(valid=state.valid.at[:, slot].set(state.valid[:, slot] & ~ok))

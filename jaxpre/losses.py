@@ -297,9 +297,7 @@ def retrace_targets(
         # value carried to step t-1: c_t (Q^ret_t - Q(s_t, a_t)) + V(s_t)
         return c * (q_ret - q_a) + v, q_ret
 
-    _, q_ret = jax.lax.scan(
-        body, v_t[-1], (r_t, discount_t, c_t, q_a_t, v_t[:-1]), reverse=True
-    )
+    _, q_ret = jax.lax.scan(body, v_t[-1], (r_t, discount_t, c_t, q_a_t, v_t[:-1]), reverse=True)
     return jax.lax.stop_gradient(q_ret)
 
 

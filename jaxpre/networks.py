@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 
 
@@ -38,3 +39,46 @@ class AtariCNN(nn.Module):
             logits.reshape((*batch_shape, self.num_actions)),
             q.reshape((*batch_shape, self.num_actions)),
         )
+
+
+def _fan_in_uniform(scale: float | None = None):
+    """Lillicrap et al.'s init: U(-1/sqrt(fan_in), 1/sqrt(fan_in)), or U(-scale, scale)."""
+
+    def init(key, shape, dtype=jnp.float32):
+        bound = scale if scale is not None else 1.0 / jnp.sqrt(shape[0])
+        return jax.random.uniform(key, shape, dtype, -bound, bound)
+
+    return init
+
+
+class MLPActor(nn.Module):
+    """DDPG actor: ReLU hidden layers (400, 300), a tanh head scaled to the action bounds."""
+
+    action_size: int
+    hidden: tuple[int, ...] = (400, 300)
+    action_low: float = -1.0
+    action_high: float = 1.0
+
+    @nn.compact
+    def __call__(self, obs):
+        x = obs
+        for h in self.hidden:
+            x = nn.relu(nn.Dense(h, kernel_init=_fan_in_uniform())(x))
+        x = nn.Dense(self.action_size, kernel_init=_fan_in_uniform(3e-3))(x)
+        half = (self.action_high - self.action_low) / 2.0
+        mid = (self.action_high + self.action_low) / 2.0
+        return mid + half * jnp.tanh(x)
+
+
+class MLPCritic(nn.Module):
+    """DDPG critic Q(s, a): the action enters at the second hidden layer (Lillicrap et al.)."""
+
+    hidden: tuple[int, ...] = (400, 300)
+
+    @nn.compact
+    def __call__(self, obs, action):
+        x = nn.relu(nn.Dense(self.hidden[0], kernel_init=_fan_in_uniform())(obs))
+        x = jnp.concatenate([x, action], axis=-1)
+        for h in self.hidden[1:]:
+            x = nn.relu(nn.Dense(h, kernel_init=_fan_in_uniform())(x))
+        return nn.Dense(1, kernel_init=_fan_in_uniform(3e-3))(x)[..., 0]

@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -625,60 +624,153 @@ def host_rollout(env: atari.HostAtari, act_fn, params, key, t0: int, rollout_len
     return Rollout(st(obs), st(first), st(action), st(reward), st(disc), st(valid), st(mu))
 
 
+@struct.dataclass
+class ACERCarry:
+    """Everything a checkpoint holds: learner, replay (uint8 frames) and iteration count."""
+
+    state: ACERState
+    replay: ReplayState
+    iteration: chex.Array  # int32
+
+
+def _as_sampler(demos, config: ACERConfig):
+    if demos is None or hasattr(demos, "apply"):
+        return demos
+    from jaxpre.demos import make_segment_sampler
+
+    return make_segment_sampler(demos, config.demo_len, config.demo_batch)
+
+
 def train_acer(
     config: ACERConfig,
     hyper: ACERHyper,
     seed: int = 0,
     demos=None,
     run_dir=None,
+    *,
     num_iterations: int | None = None,
+    iterations_per_chunk: int = 50,
+    checkpoint_every: int = 10,
+    resume: bool = True,
+    progress: bool = True,
     progress_fn: Callable[[int, dict], None] | None = None,
 ):
-    """Trains ACER on ``config.game``; returns (state, history list of metric dicts).
+    """Trains ACER on ``config.game`` through ``jaxpre.train.run_training``.
 
-    ``demos``: None, or a ``jaxpre.demos.SegmentSampler`` (uint8 frame-stacked obs
-    [B, L, 4, 84, 84]); its ``apply`` draws a fresh demonstration batch per update while
-    ``step < hyper.pretrain_updates``.
+    Returns ``(ACERCarry, rows)``, one row per chunk of ``iterations_per_chunk``
+    iterations: the mean losses of its updates, ``frames`` (emulator frames so far),
+    ``env_steps``, ``updates``, ``episodes`` and ``episode_return`` (mean raw return of
+    the training episodes that ended in the chunk; absent when none did).
+
+    ``demos``: None, a ``jaxpre.demos.Demonstrations`` with ``frame_stack=4`` (segments of
+    ``config.demo_len``, ``config.demo_batch`` per update), or a ready ``SegmentSampler``.
+
+    Resume: checkpoints hold the learner and the replay. The ALE's own state cannot be
+    saved, so a resumed run restarts its envs (seeded from ``seed`` and the iteration) and
+    marks the replay's last stored step invalid (its successor is gone). It continues the
+    same run, but is not bit-identical to an uninterrupted one.
     """
-    del run_dir
-    key = jax.random.PRNGKey(seed)
-    k_init, k_act = jax.random.split(key)
-    spec = config.env_spec
-    a = atari.num_actions(config.game)
-    sample_demos = demos.apply if demos is not None else None
-    demo_arrays = demos.arrays if demos is not None else None
-    fns = make_fns(config, a, sample_demos)
-    state = init(config, a, k_init)
-    replay = acer_replay.init(config.num_envs, config.replay_frames_per_env, a)
-    hyper = hyper.as_arrays()
+    from jaxpre.train import make_manifest, run_training
+
+    sampler = _as_sampler(demos, config)
+    num_actions = atari.num_actions(config.game)
+    fns = make_fns(config, num_actions, sampler.apply if sampler is not None else None)
+    demo_arrays = sampler.arrays if sampler is not None else None
+    k_init, k_act = jax.random.split(jax.random.PRNGKey(seed))
+    carry0 = ACERCarry(
+        state=init(config, num_actions, k_init),
+        replay=acer_replay.init(config.num_envs, config.replay_frames_per_env, num_actions),
+        iteration=jnp.zeros((), jnp.int32),
+    )
+    h = hyper.as_arrays()
     n_iter = config.num_iterations if num_iterations is None else int(num_iterations)
+    per_chunk = max(1, min(int(iterations_per_chunk), n_iter))
+    num_chunks = -(-n_iter // per_chunk)
     t = config.rollout_len
-    if config.fused_env:
-        env_obj, carry, step_fn = init_env_carry(config, seed)
-        rollout_fn = make_fused_rollout(config, a, step_fn)
-    else:
-        env = atari.HostAtari(spec, seed=seed)
-    history, returns = [], []
-    t0 = time.time()
-    for it in range(n_iter):
+    live: dict[str, Any] = {}
+
+    def start_env(it: int):
+        env_seed = seed + 1_000_003 * it  # == seed for a fresh run
         if config.fused_env:
-            carry, rollout, eps = rollout_fn(state.params, carry, k_act, it * t)
-            done = np.asarray(eps["done"])
-            ep_ret = np.asarray(eps["ret"])[done].tolist()
+            env, ec, step_fn = init_env_carry(config, env_seed)
+            live.update(env=env, carry=ec, rollout=make_fused_rollout(config, num_actions, step_fn))
         else:
-            rollout = host_rollout(env, fns.act, state.params, k_act, it * t, t)
-            ep_ret, _ = env.pop_completed()
-        returns.extend(ep_ret)
-        state, replay, m = iteration(fns, config, state, replay, rollout, demo_arrays, hyper)
-        m["frames"] = (it + 1) * config.frames_per_iteration
-        m["episodes"] = len(returns)
-        m["episode_return"] = float(np.mean(ep_ret)) if ep_ret else float("nan")
-        m["fps"] = m["frames"] / max(time.time() - t0, 1e-9)
-        history.append(m)
-        if progress_fn is not None:
-            progress_fn(it, m)
-    if config.fused_env:
-        del env_obj
-    else:
-        env.close()
-    return state, history
+            live.update(env=atari.HostAtari(config.env_spec, seed=env_seed))
+
+    def chunk_fn(c: ACERCarry):
+        it0 = int(c.iteration)
+        state, replay = c.state, c.replay
+        if "env" not in live:
+            start_env(it0)
+            if it0 > 0:  # resumed: the last stored step's successor is lost
+                replay = acer_replay.mark_last_invalid(replay)
+        ms, returns, lengths = [], [], []
+        its = range(it0, min(it0 + per_chunk, n_iter))
+        for it in its:
+            if config.fused_env:
+                ec, rollout, eps = live["rollout"](state.params, live["carry"], k_act, it * t)
+                live["carry"] = ec
+                done = np.asarray(eps["done"])
+                returns += np.asarray(eps["ret"])[done].tolist()
+                lengths += np.asarray(eps["length"])[done].tolist()
+            else:
+                rollout = host_rollout(live["env"], fns.act, state.params, k_act, it * t, t)
+                r, ln = live["env"].pop_completed()
+                returns += r
+                lengths += ln
+            state, replay, m = iteration(fns, config, state, replay, rollout, demo_arrays, h)
+            ms.append(m)
+        n_done = its.stop
+        row = {k: float(np.mean([m[k] for m in ms])) for k in ms[0] if k != "updates"}
+        row.update(
+            updates=int(state.step),
+            env_steps=n_done * t * config.num_envs,
+            frames=n_done * config.frames_per_iteration,
+            episodes=len(returns),
+        )
+        if returns:
+            row["episode_return"] = float(np.mean(returns))
+            row["episode_length"] = float(np.mean(lengths))
+        return ACERCarry(state, replay, jnp.asarray(n_done, jnp.int32)), row
+
+    manifest = make_manifest(
+        algo="acer",
+        seed=seed,
+        config=config,
+        hyper=hyper,
+        num_actions=num_actions,
+        demos=None if demos is None or not hasattr(demos, "metadata") else demos.metadata,
+    )
+    try:
+        return run_training(
+            state=carry0,
+            chunk_fn=chunk_fn,
+            num_chunks=num_chunks,
+            run_dir=run_dir,
+            manifest=manifest,
+            resume=resume,
+            checkpoint_every=checkpoint_every,
+            progress=progress,
+            desc=f"acer {config.game}" + (" +demos" if demos is not None else ""),
+            steps_key="frames",
+            return_key="episode_return",
+            progress_fn=progress_fn,
+        )
+    finally:
+        if "env" in live:
+            live["env"].close()
+
+
+def make_policy_fn(config: ACERConfig, params, num_actions: int, seed: int = 0):
+    """A host policy ``obs uint8 [E, 4, 84, 84] -> int32 actions [E]`` sampling from the
+    learned softmax policy (e.g. for ``jaxpre.demos.collect_host``)."""
+    fns = make_fns(config, num_actions)
+    key = jax.random.PRNGKey(seed)
+    counter = [0]
+
+    def policy(obs):
+        a, _ = fns.act(params, jnp.asarray(obs), key, counter[0])
+        counter[0] += 1
+        return np.asarray(a)
+
+    return policy

@@ -1,0 +1,150 @@
+"""GPU jobs for the DDPG half: experts, demonstrations and the 1M-step baseline.
+
+    python experiments/gpu_ddpg.py experts [ENV ...]     # data/experts/ENV, results/experts/
+    python experiments/gpu_ddpg.py demos ENV [EPISODES] [EPISODE_LENGTH]
+    python experiments/gpu_ddpg.py baseline1m [LR_PRESET ...]
+
+Each job writes its logs and manifests under results/ and prints one summary line per run.
+`make demos ENV=...` calls the first two; the wide-batch settings are the 'gpu-wide' preset
+below (1024 envs, 512 updates per step: the paper's ratio of two simulation steps per update).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+from jaxpre import demos as demos_mod
+from jaxpre.agents import ddpg
+from jaxpre.cli import save_ddpg_policy
+from jaxpre.envs.brax import make_env
+from jaxpre.policies import load_policy
+
+WIDE = dataclasses.replace(
+    ddpg.CONFIG_PRESETS["gpu"], num_envs=1024, updates_per_step=512, iterations_per_chunk=25
+)
+EXPERT_STEPS = 300_000
+
+
+def _keep(run_dir: str, dest: str):
+    d = Path(dest)
+    d.mkdir(parents=True, exist_ok=True)
+    for f in ("log.csv", "manifest.json"):
+        if (Path(run_dir) / f).exists():
+            shutil.copy(Path(run_dir) / f, d / f)
+
+
+def experts(envs):
+    for env in envs or ("halfcheetah", "hopper", "walker2d"):
+        cfg = dataclasses.replace(WIDE, env=env, total_sim_steps=EXPERT_STEPS)
+        hyper = ddpg.PRESETS["lillicrap"]
+        t = time.time()
+        state, rows = ddpg.train_ddpg(
+            cfg,
+            hyper,
+            seed=0,
+            run_dir=f"runs/expert-{env}",
+            eval_every=4,
+            checkpoint_every=10**6,
+            progress=False,
+        )
+        save_ddpg_policy(
+            f"data/experts/{env}",
+            state,
+            cfg,
+            rows,
+            extra={"preset": "gpu-wide", "lr_preset": "lillicrap"},
+        )
+        _keep(f"runs/expert-{env}", f"results/experts/{env}")
+        ev = [r["eval_return"] for r in rows if "eval_return" in r]
+        print(
+            f"EXPERT {env}: {rows[-1]['sim_steps']} sim steps, {rows[-1]['train_steps']} "
+            f"updates, eval returns {[round(x, 1) for x in ev]}, {time.time() - t:.0f} s"
+        )
+
+
+def collect(env_name, episodes=10, episode_length=1000):
+    actor_fn, params, meta = load_policy(f"data/experts/{env_name}")
+    env = make_env(
+        env_name, backend=meta["backend"], num_envs=episodes, episode_length=episode_length
+    )
+    t = time.time()
+    d = demos_mod.collect(
+        env,
+        lambda o: actor_fn(params, o),
+        jax.random.PRNGKey(1),
+        episodes,
+        policy_source=f"data/experts/{env_name}",
+        extra={"policy": meta},
+    )
+    out = f"data/demos/{env_name}.npz"
+    d.save(out)
+    r = d.returns
+    print(
+        f"DEMOS {env_name}: {d.num_episodes} episodes, {d.num_steps} steps, return "
+        f"{r.mean():.1f} +- {r.std():.1f}, {time.time() - t:.0f} s -> {out}"
+    )
+
+
+def baseline1m(presets, seeds=2):
+    """1M-step halfcheetah baselines, learning-rate presets x seeds vmapped in one program."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    presets = presets or ["paper", "lillicrap"]
+    cfg = dataclasses.replace(WIDE, env="halfcheetah", total_sim_steps=1_000_000)
+    agent = ddpg.make_ddpg(cfg)
+    hypers = [ddpg.PRESETS[p].as_arrays() for p in presets for _ in range(seeds)]
+    hyper = jax.tree.map(lambda *x: jnp.stack(x), *hypers)
+    keys = jax.random.split(jax.random.PRNGKey(0), len(hypers))
+    t = time.time()
+    state = jax.jit(jax.vmap(agent.init))(keys, hyper)
+    chunk = jax.jit(jax.vmap(agent.chunk, in_axes=(0, 0, None)))
+    evaluate = jax.jit(jax.vmap(agent.evaluate))
+    rows = []
+    for c in range(cfg.num_chunks):
+        state, m = chunk(state, hyper, None)
+        row = {k: np.asarray(v).tolist() for k, v in jax.device_get(m).items()}
+        if (c + 1) % 8 == 0 or c == cfg.num_chunks - 1:
+            ek = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(1), c), len(hypers))
+            row["eval_return"] = np.asarray(evaluate(state.actor, ek)).tolist()
+            print(
+                f"  {row['sim_steps'][0]:>8} steps  eval {np.round(row['eval_return'], 1)}  "
+                f"train {np.round(row['train_return'], 1)}  {time.time() - t:.0f} s",
+                flush=True,
+            )
+        row["wall_s"] = time.time() - t
+        rows.append(row)
+    out = Path("results/ddpg_halfcheetah_1m")
+    out.mkdir(parents=True, exist_ok=True)
+    labels = [f"{p}-s{i}" for p in presets for i in range(seeds)]
+    with open(out / "curves.json", "w") as f:
+        json.dump(
+            {
+                "labels": labels,
+                "config": dataclasses.asdict(cfg),
+                "device": jax.devices()[0].device_kind,
+                "rows": rows,
+            },
+            f,
+        )
+    print(f"BASELINE1M {labels}: final eval {rows[-1]['eval_return']}, {time.time() - t:.0f} s")
+
+
+if __name__ == "__main__":
+    job, args = sys.argv[1], sys.argv[2:]
+    print(json.dumps({"device": str(jax.devices()[0].device_kind), "job": job, "args": args}))
+    if job == "experts":
+        experts(args)
+    elif job == "demos":
+        collect(args[0], *(int(a) for a in args[1:]))
+    elif job == "baseline1m":
+        baseline1m(args)
+    else:
+        raise SystemExit(f"unknown job {job!r}")

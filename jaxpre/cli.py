@@ -1,0 +1,352 @@
+"""The ``jaxpre`` command: train, demos, sweep, plot and bench.
+
+    jaxpre train ddpg --env halfcheetah [--demos FILE] [--pretrain-updates N] ...
+    jaxpre train acer --env breakout [--demos FILE] ...
+    jaxpre demos expert --algo ddpg --env hopper ...
+    jaxpre demos collect --policy DIR --env hopper --episodes 10 ...
+    jaxpre sweep ddpg --env halfcheetah --seeds 8 --grid lambda_q=0,1 ...
+    jaxpre plot RUN_DIR [RUN_DIR ...] --out FILE.png
+
+Every subcommand has ``--help``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+
+def apply_overrides(obj, sets: typing.Sequence[str], *, what: str):
+    """Return ``obj`` (a dataclass) with ``KEY=VALUE`` overrides, cast to each field's type."""
+    fields = {f.name: f for f in dataclasses.fields(obj)}
+    changes = {}
+    for item in sets:
+        if "=" not in item:
+            raise SystemExit(f"--set wants KEY=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        k = k.strip().replace("-", "_")
+        if k not in fields:
+            continue
+        cur = getattr(obj, k)
+        if isinstance(cur, bool):
+            val = v.lower() in ("1", "true", "yes", "on")
+        elif isinstance(cur, int):
+            val = int(float(v))
+        elif isinstance(cur, float):
+            val = float(v)
+        elif isinstance(cur, tuple):
+            val = tuple(int(x) for x in v.split(",") if x)
+        else:
+            val = v
+        changes[k] = val
+    return dataclasses.replace(obj, **changes)
+
+
+def _check_sets(sets, *objs):
+    known = {f.name for o in objs for f in dataclasses.fields(o)}
+    for item in sets:
+        k = item.split("=", 1)[0].strip().replace("-", "_")
+        if k not in known:
+            raise SystemExit(
+                f"--set {item!r}: unknown field {k!r}; known: {', '.join(sorted(known))}"
+            )
+
+
+# --------------------------------------------------------------------------- train
+
+
+@dataclass
+class TrainDDPG:
+    """Train DDPG, with expert pretraining when --demos is given."""
+
+    env: str = "halfcheetah"
+    """Brax task: halfcheetah, hopper or walker2d."""
+    backend: str = "mjx"
+    """Brax backend, passed explicitly: mjx, generalized, positional or spring."""
+    preset: Literal["paper", "gpu", "quickstart"] = "paper"
+    """Static preset: 'paper' (2 envs, 1 update per step), 'gpu' (128 envs, 64 updates per
+    step, the same ratio), 'quickstart' (small and short, for a CPU)."""
+    lr_preset: Literal["paper", "lillicrap"] = "paper"
+    """Learning rates: 'paper' (actor 1e-3, critic 1e-4, as printed) or 'lillicrap' (reversed)."""
+    demos: str | None = None
+    """Demonstration file (.npz from `jaxpre demos collect`). Without it: the DDPG baseline."""
+    pretrain_updates: int | None = None
+    """Training steps with the expert loss (default 30,000, the paper's)."""
+    total_sim_steps: int | None = None
+    """Run length in simulation steps (default: the preset's)."""
+    seed: int = 0
+    """Random seed."""
+    run_dir: str | None = None
+    """Output folder (log.csv, checkpoint.npz, manifest.json). Default runs/ddpg-ENV-...."""
+    resume: bool = True
+    """Continue from run_dir's checkpoint if there is one."""
+    eval_every: int = 1
+    """Evaluate the deterministic policy every this many chunks."""
+    save_policy: str | None = None
+    """Also save the final actor here (a policy folder, as `jaxpre demos expert` does)."""
+    set: tuple[str, ...] = ()
+    """Overrides KEY=VALUE of DDPGConfig or DDPGHyper fields, e.g. --set num_envs=64 tau=0.005."""
+
+
+def ddpg_from_args(a: TrainDDPG):
+    from jaxpre.agents import ddpg
+
+    config = dataclasses.replace(ddpg.CONFIG_PRESETS[a.preset], env=a.env, backend=a.backend)
+    hyper = ddpg.PRESETS[a.lr_preset]
+    if a.preset == "quickstart":
+        hyper = hyper.replace(pretrain_updates=2_000.0)
+    _check_sets(a.set, config, hyper)
+    config = apply_overrides(config, a.set, what="config")
+    hyper = apply_overrides(hyper, a.set, what="hyper")
+    if a.total_sim_steps is not None:
+        config = dataclasses.replace(config, total_sim_steps=a.total_sim_steps)
+    if a.pretrain_updates is not None:
+        hyper = hyper.replace(pretrain_updates=float(a.pretrain_updates))
+    return config, hyper
+
+
+def train_ddpg_main(argv):
+    a = tyro.cli(TrainDDPG, args=argv, prog="jaxpre train ddpg")
+    from jaxpre import demos as demos_mod
+    from jaxpre.agents import ddpg
+    from jaxpre.envs.brax import make_env
+
+    config, hyper = ddpg_from_args(a)
+    d = None
+    if a.demos:
+        env = make_env(config.env, backend=config.backend)
+        d = demos_mod.load(a.demos, env=env, segment_length=config.demo_segment_length)
+    run_dir = a.run_dir or f"runs/ddpg-{a.env}-s{a.seed}" + ("-demos" if d is not None else "")
+    state, rows = ddpg.train_ddpg(
+        config,
+        hyper,
+        seed=a.seed,
+        demos=d,
+        run_dir=run_dir,
+        resume=a.resume,
+        eval_every=a.eval_every,
+    )
+    if a.save_policy:
+        save_ddpg_policy(a.save_policy, state, config, rows, extra={"run_dir": run_dir})
+    last = next((r["eval_return"] for r in reversed(rows) if "eval_return" in r), float("nan"))
+    print(
+        f"done: {rows[-1]['sim_steps']:,} simulation steps, final eval return {last:.1f}; "
+        f"logs in {run_dir}"
+    )
+
+
+def save_ddpg_policy(path, state, config, rows, extra=None):
+    from jaxpre.envs.brax import make_env
+    from jaxpre.policies import save_policy
+    from jaxpre.train import git_revision
+
+    env = make_env(config.env, backend=config.backend)
+    last = next((r["eval_return"] for r in reversed(rows) if "eval_return" in r), None)
+    return save_policy(
+        path,
+        state.actor,
+        algo="ddpg",
+        env=config.env,
+        backend=config.backend,
+        observation_size=env.observation_size,
+        action_size=env.action_size,
+        hidden=config.hidden,
+        extra={
+            "final_eval_return": last,
+            "sim_steps": rows[-1]["sim_steps"],
+            "git_revision": git_revision(),
+            "command": sys.argv,
+            **(extra or {}),
+        },
+    )
+
+
+# --------------------------------------------------------------------------- demos
+
+
+@dataclass
+class DemosExpert:
+    """Train an expert with the baseline algorithm (no demonstrations) and save its policy."""
+
+    algo: Literal["ddpg"] = "ddpg"
+    """Algorithm of the expert (ACER experts: `make demos-atari`)."""
+    env: str = "halfcheetah"
+    """Brax task."""
+    backend: str = "mjx"
+    """Brax backend."""
+    preset: Literal["paper", "gpu", "quickstart"] = "gpu"
+    """Static preset of the training run (see `jaxpre train ddpg --help`)."""
+    lr_preset: Literal["paper", "lillicrap"] = "paper"
+    """Learning-rate preset."""
+    total_sim_steps: int = 300_000
+    """A modest budget: the paper's experts are good but not optimal."""
+    seed: int = 0
+    """Random seed."""
+    out: str | None = None
+    """Policy folder to write (default data/experts/ENV)."""
+    set: tuple[str, ...] = ()
+    """Overrides KEY=VALUE of DDPGConfig / DDPGHyper fields."""
+
+
+def demos_expert_main(argv):
+    a = tyro.cli(DemosExpert, args=argv, prog="jaxpre demos expert")
+    from jaxpre.agents import ddpg
+
+    t = TrainDDPG(
+        env=a.env,
+        backend=a.backend,
+        preset=a.preset,
+        lr_preset=a.lr_preset,
+        total_sim_steps=a.total_sim_steps,
+        seed=a.seed,
+        set=a.set,
+    )
+    config, hyper = ddpg_from_args(t)
+    out = a.out or f"data/experts/{a.env}"
+    state, rows = ddpg.train_ddpg(
+        config,
+        hyper,
+        seed=a.seed,
+        run_dir=f"runs/expert-{a.env}",
+        eval_every=max(1, config.num_chunks // 20),
+    )
+    save_ddpg_policy(out, state, config, rows)
+    print(f"expert for {a.env} saved to {out}")
+
+
+@dataclass
+class DemosCollect:
+    """Roll out a saved expert policy in vmapped envs and write a demonstration file."""
+
+    policy: str = "data/experts/halfcheetah"
+    """Policy folder written by `jaxpre demos expert`."""
+    env: str | None = None
+    """Brax task (default: the policy's own)."""
+    backend: str | None = None
+    """Brax backend (default: the policy's own)."""
+    episodes: int = 10
+    """Number of complete episodes to record."""
+    episode_length: int = 1000
+    """Time limit of each episode."""
+    noise_std: float = 0.0
+    """Gaussian exploration noise on the expert's actions (off by default)."""
+    seed: int = 0
+    """Random seed."""
+    out: str | None = None
+    """Output .npz (default data/demos/ENV.npz)."""
+
+
+def demos_collect_main(argv):
+    a = tyro.cli(DemosCollect, args=argv, prog="jaxpre demos collect")
+    import jax
+
+    from jaxpre import demos as demos_mod
+    from jaxpre.envs.brax import make_env
+    from jaxpre.policies import load_policy
+
+    actor_fn, params, meta = load_policy(a.policy)
+    env_name = a.env or meta["env"]
+    if env_name != meta["env"]:
+        raise SystemExit(f"policy {a.policy} was trained on {meta['env']}, not {env_name}")
+    env = make_env(
+        env_name,
+        backend=a.backend or meta["backend"],
+        num_envs=a.episodes,
+        episode_length=a.episode_length,
+    )
+    d = demos_mod.collect(
+        env,
+        lambda obs: actor_fn(params, obs),
+        jax.random.PRNGKey(a.seed),
+        a.episodes,
+        noise_std=a.noise_std,
+        policy_source=str(a.policy),
+        extra={"policy": meta},
+    )
+    out = a.out or f"data/demos/{env_name}.npz"
+    d.save(out)
+    r = d.returns
+    print(
+        f"{d.num_episodes} episodes, {d.num_steps} steps, expert return "
+        f"{r.mean():.1f} +- {r.std():.1f} -> {out}"
+    )
+
+
+# ---------------------------------------------------------------------------- plot
+
+
+@dataclass
+class Plot:
+    """Plot evaluation return against simulation steps for one or more run folders."""
+
+    runs: tuple[str, ...]
+    """Run folders (each with log.csv and manifest.json)."""
+    out: str = "returns.png"
+    """Image to write."""
+    title: str = ""
+    """Figure title."""
+
+
+def plot_main(argv):
+    a = tyro.cli(Plot, args=argv, prog="jaxpre plot")
+    from jaxpre.plotting import plot_runs
+
+    plot_runs(a.runs, a.out, title=a.title)
+    print(f"wrote {a.out}")
+
+
+# ---------------------------------------------------------------------------- main
+
+COMMANDS = {
+    ("train", "ddpg"): train_ddpg_main,
+    ("demos", "expert"): demos_expert_main,
+    ("demos", "collect"): demos_collect_main,
+}
+
+
+def _lazy(module: str, fn: str):
+    def run(argv):
+        import importlib
+
+        return getattr(importlib.import_module(module), fn)(argv)
+
+    return run
+
+
+COMMANDS[("train", "acer")] = _lazy("jaxpre.agents.acer", "cli_main")
+COMMANDS[("demos", "atari")] = _lazy("jaxpre.agents.acer", "demos_cli_main")
+COMMANDS[("sweep", "ddpg")] = _lazy("jaxpre.sweep", "cli_main")
+COMMANDS[("bench", "ddpg")] = _lazy("jaxpre.bench", "ddpg_main")
+COMMANDS[("bench", "acer")] = _lazy("jaxpre.bench", "acer_main")
+
+
+def usage() -> str:
+    lines = ["usage: jaxpre COMMAND [SUBCOMMAND] [--help]", "", "commands:"]
+    for a, b in COMMANDS:
+        lines.append(f"  jaxpre {a} {b}")
+    lines.append("  jaxpre plot RUN_DIR [RUN_DIR ...] --out FILE.png")
+    return "\n".join(lines)
+
+
+def main(argv: typing.Sequence[str] | None = None) -> None:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(usage())
+        return
+    if argv[0] == "plot":
+        return plot_main(argv[1:])
+    if len(argv) < 2 or (argv[0], argv[1]) not in COMMANDS:
+        raise SystemExit(f"unknown command {' '.join(argv[:2])!r}\n\n{usage()}")
+    return COMMANDS[(argv[0], argv[1])](argv[2:])
+
+
+if __name__ == "__main__":
+    main()
+
+__all__ = ["main", "Path"]

@@ -1,0 +1,297 @@
+"""The host side of a training run, shared by every agent.
+
+An agent supplies a pure, jitted ``chunk_fn(state) -> (state, metrics)`` that advances
+training by one chunk (a ``lax.scan`` of iterations) and, optionally, an
+``eval_fn(state, chunk_index) -> dict``. ``run_training`` then does, between chunks:
+
+* the evaluation, every ``eval_every`` chunks and at the end;
+* a progress bar with simulation steps, the last return and steps/s;
+* one CSV row per chunk;
+* an atomic checkpoint of the whole state (replay included), so that a killed run
+  restarted with the same ``run_dir`` goes on to the same result as a straight run;
+* a JSON manifest (config, seed, versions, device, git revision, command line).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import datetime
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import numpy as np
+
+CHECKPOINT = "checkpoint.npz"
+LOG = "log.csv"
+MANIFEST = "manifest.json"
+
+
+# ---------------------------------------------------------------------- checkpoints
+
+
+def _atomic_write(path: Path, write: Callable[[object], None]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def save_checkpoint(path: str | os.PathLike, state, meta: dict) -> None:
+    """Write every leaf of ``state`` and a JSON ``meta`` block to one .npz, atomically."""
+    leaves = jax.device_get(jax.tree.leaves(state))
+    arrays = {f"leaf_{i:05d}": np.asarray(x) for i, x in enumerate(leaves)}
+    arrays["meta_json"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    _atomic_write(Path(path), lambda f: np.savez(f, **arrays))
+
+
+def load_checkpoint(path: str | os.PathLike, template):
+    """Restore a state saved by ``save_checkpoint`` into the structure of ``template``."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    leaves, treedef = jax.tree.flatten(template)
+    try:
+        with np.load(path) as z:
+            meta = json.loads(bytes(z["meta_json"]).decode())
+            loaded = [z[f"leaf_{i:05d}"] for i in range(len(leaves))]
+            if f"leaf_{len(leaves):05d}" in z.files:
+                raise ValueError("checkpoint has more leaves than the state")
+    except (OSError, KeyError, ValueError, EOFError) as e:
+        raise ValueError(f"checkpoint {path} does not match this run's state: {e}") from e
+    for i, (a, b) in enumerate(zip(leaves, loaded, strict=True)):
+        if np.shape(a) != b.shape or np.asarray(a).dtype != b.dtype:
+            raise ValueError(
+                f"checkpoint {path}: leaf {i} is {b.dtype}{list(b.shape)}, "
+                f"the state wants {np.asarray(a).dtype}{list(np.shape(a))}"
+            )
+    return jax.tree.unflatten(treedef, [jax.numpy.asarray(x) for x in loaded]), meta
+
+
+# ------------------------------------------------------------------------- manifest
+
+
+def git_revision() -> str:
+    """The repository's HEAD, with ``-dirty`` if tracked files changed; ``unknown`` outside."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return (rev + ("-dirty" if dirty else "")) if rev else "unknown"
+
+
+def package_versions() -> dict:
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for name in (
+        "jaxpre",
+        "jax",
+        "jaxlib",
+        "flax",
+        "optax",
+        "brax",
+        "mujoco",
+        "mujoco-mjx",
+        "gymnasium",
+        "ale-py",
+        "numpy",
+    ):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def device_info() -> dict:
+    devs = jax.devices()
+    return {"platform": devs[0].platform, "kind": devs[0].device_kind, "count": len(devs)}
+
+
+def to_jsonable(x):
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return {f.name: to_jsonable(getattr(x, f.name)) for f in dataclasses.fields(x)}
+    if isinstance(x, dict):
+        return {str(k): to_jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [to_jsonable(v) for v in x]
+    if hasattr(x, "shape") and hasattr(x, "dtype"):
+        a = np.asarray(x)
+        return a.item() if a.ndim == 0 else a.tolist()
+    if isinstance(x, str | int | float | bool) or x is None:
+        return x
+    return str(x)
+
+
+def make_manifest(**fields) -> dict:
+    return {
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "command": sys.argv,
+        "git_revision": git_revision(),
+        "versions": package_versions(),
+        "device": device_info(),
+        **{k: to_jsonable(v) for k, v in fields.items()},
+    }
+
+
+def write_json(path: str | os.PathLike, obj: dict) -> None:
+    data = json.dumps(obj, indent=2, sort_keys=True).encode()
+    _atomic_write(Path(path), lambda f: f.write(data))
+
+
+# ---------------------------------------------------------------------------- CSV log
+
+
+def _read_rows(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _write_rows(path: Path, rows: list[dict]) -> None:
+    if not rows:
+        return
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+
+    def write(f):
+        import io
+
+        s = io.StringIO()
+        w = csv.DictWriter(s, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+        f.write(s.getvalue().encode())
+
+    _atomic_write(path, write)
+
+
+# ------------------------------------------------------------------------ the driver
+
+
+def _scalars(metrics: dict) -> dict:
+    out = {}
+    for k, v in jax.device_get(metrics).items():
+        a = np.asarray(v)
+        out[k] = a.item() if a.size == 1 else a.tolist()
+    return out
+
+
+def run_training(
+    *,
+    state,
+    chunk_fn: Callable,
+    num_chunks: int,
+    eval_fn: Callable | None = None,
+    eval_every: int = 1,
+    run_dir: str | os.PathLike | None = None,
+    manifest: dict | None = None,
+    resume: bool = True,
+    checkpoint_every: int = 1,
+    progress: bool = True,
+    desc: str = "train",
+    steps_key: str = "sim_steps",
+    return_key: str = "eval_return",
+    progress_fn: Callable[[int, dict], None] | None = None,
+):
+    """Run ``num_chunks`` chunks of ``chunk_fn`` from ``state``; returns ``(state, rows)``.
+
+    ``rows`` holds one dict of host scalars per chunk, the same rows as ``log.csv``. With a
+    ``run_dir`` that holds a checkpoint and ``resume=True``, the run continues from it; the
+    CSV is cut back to the checkpoint's chunk first, so no row is written twice.
+    """
+    if num_chunks < 1:
+        raise ValueError(f"num_chunks must be >= 1, got {num_chunks}")
+    rows: list[dict] = []
+    start = 0
+    rd = Path(run_dir) if run_dir is not None else None
+    if rd is not None:
+        rd.mkdir(parents=True, exist_ok=True)
+        ckpt = rd / CHECKPOINT
+        if resume and ckpt.exists():
+            state, meta = load_checkpoint(ckpt, state)
+            start = int(meta["chunks_done"])
+            rows = [r for r in _read_rows(rd / LOG) if int(float(r["chunk"])) < start]
+            rows = [{k: _parse(v) for k, v in r.items()} for r in rows]
+            _write_rows(rd / LOG, rows)
+        if manifest is not None:
+            m = dict(manifest, resumed_from_chunk=start, num_chunks=num_chunks)
+            write_json(rd / MANIFEST, m)
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=num_chunks, initial=start, desc=desc, unit="chunk", dynamic_ncols=True)
+    t_last = time.perf_counter()
+    steps_last = None
+    try:
+        for c in range(start, num_chunks):
+            state, metrics = chunk_fn(state)
+            row = {"chunk": c, **_scalars(metrics)}
+            last = c == num_chunks - 1
+            if eval_fn is not None and ((c + 1) % eval_every == 0 or last):
+                row.update(_scalars(eval_fn(state, c)))
+            now = time.perf_counter()
+            steps = row.get(steps_key)
+            if steps is not None and steps_last is not None and now > t_last:
+                row["steps_per_s"] = (steps - steps_last) / (now - t_last)
+            row["wall_s"] = now - t_last
+            t_last, steps_last = now, steps
+            rows.append(row)
+            if rd is not None:
+                _write_rows(rd / LOG, rows)
+                if (c + 1) % checkpoint_every == 0 or last:
+                    save_checkpoint(rd / CHECKPOINT, state, {"chunks_done": c + 1})
+            if progress_fn is not None:
+                progress_fn(c, row)
+            if bar is not None:
+                post = {}
+                if steps is not None:
+                    post["steps"] = f"{int(steps):,}"
+                ret = next((r[return_key] for r in reversed(rows) if return_key in r), None)
+                if ret is not None:
+                    post["return"] = f"{ret:.1f}"
+                if "steps_per_s" in row:
+                    post["steps/s"] = f"{row['steps_per_s']:,.0f}"
+                bar.set_postfix(post)
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    return state, rows
+
+
+def _parse(v: str):
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return v
+    return int(f) if f.is_integer() and "." not in v and "e" not in v.lower() else f

@@ -22,7 +22,6 @@ import jax
 
 from jaxpre import demos as demos_mod
 from jaxpre.agents import ddpg
-from jaxpre.cli import save_ddpg_policy
 from jaxpre.envs.brax import make_env
 from jaxpre.policies import load_policy
 
@@ -54,7 +53,7 @@ def experts(envs):
             checkpoint_every=10**6,
             progress=False,
         )
-        save_ddpg_policy(
+        ddpg.save_ddpg_policy(
             f"data/experts/{env}",
             state,
             cfg,

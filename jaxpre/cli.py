@@ -133,37 +133,11 @@ def train_ddpg_main(argv):
         eval_every=a.eval_every,
     )
     if a.save_policy:
-        save_ddpg_policy(a.save_policy, state, config, rows, extra={"run_dir": run_dir})
+        ddpg.save_ddpg_policy(a.save_policy, state, config, rows, extra={"run_dir": run_dir})
     last = next((r["eval_return"] for r in reversed(rows) if "eval_return" in r), float("nan"))
     print(
         f"done: {rows[-1]['sim_steps']:,} simulation steps, final eval return {last:.1f}; "
         f"logs in {run_dir}"
-    )
-
-
-def save_ddpg_policy(path, state, config, rows, extra=None):
-    from jaxpre.envs.brax import make_env
-    from jaxpre.policies import save_policy
-    from jaxpre.train import git_revision
-
-    env = make_env(config.env, backend=config.backend)
-    last = next((r["eval_return"] for r in reversed(rows) if "eval_return" in r), None)
-    return save_policy(
-        path,
-        state.actor,
-        algo="ddpg",
-        env=config.env,
-        backend=config.backend,
-        observation_size=env.observation_size,
-        action_size=env.action_size,
-        hidden=config.hidden,
-        extra={
-            "final_eval_return": last,
-            "sim_steps": rows[-1]["sim_steps"],
-            "git_revision": git_revision(),
-            "command": sys.argv,
-            **(extra or {}),
-        },
     )
 
 
@@ -216,7 +190,7 @@ def demos_expert_main(argv):
         run_dir=f"runs/expert-{a.env}",
         eval_every=max(1, config.num_chunks // 20),
     )
-    save_ddpg_policy(out, state, config, rows)
+    ddpg.save_ddpg_policy(out, state, config, rows)
     print(f"expert for {a.env} saved to {out}")
 
 

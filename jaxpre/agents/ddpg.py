@@ -19,6 +19,7 @@ parameters (the actor's term sees the critic through a stop-gradient).
 from __future__ import annotations
 
 import dataclasses
+import sys
 from collections.abc import Callable
 from typing import Literal
 
@@ -530,4 +531,29 @@ def train_ddpg(
         progress=progress,
         desc=f"ddpg {config.env}" + (" +demos" if demos is not None else ""),
         progress_fn=progress_fn,
+    )
+
+
+def save_ddpg_policy(path, state, config, rows, extra=None):
+    from jaxpre.policies import save_policy
+    from jaxpre.train import git_revision
+
+    env = make_env(config.env, backend=config.backend)
+    last = next((r["eval_return"] for r in reversed(rows) if "eval_return" in r), None)
+    return save_policy(
+        path,
+        state.actor,
+        algo="ddpg",
+        env=config.env,
+        backend=config.backend,
+        observation_size=env.observation_size,
+        action_size=env.action_size,
+        hidden=config.hidden,
+        extra={
+            "final_eval_return": last,
+            "sim_steps": rows[-1]["sim_steps"],
+            "git_revision": git_revision(),
+            "command": sys.argv,
+            **(extra or {}),
+        },
     )

@@ -49,7 +49,7 @@ def demos():
 def _finite(history):
     for m in history:
         for k, v in m.items():
-            if k != "episode_return":
+            if v != "":  # rows read back from the CSV leave absent keys empty
                 assert np.isfinite(v), (k, v)
 
 
@@ -72,39 +72,57 @@ def test_presets_hold_the_paper_settings():
         assert cfg.trust_region and cfg.sticky == 0.25 and cfg.max_episode_frames == 108_000
 
 
+def _train(cfg, seed, demos, iters, **kw):
+    carry, rows = acer.train_acer(
+        cfg, HYPER, seed=seed, demos=demos, num_iterations=iters, iterations_per_chunk=1,
+        progress=False, **kw,
+    )  # fmt: skip
+    return carry, rows
+
+
 def test_end_to_end_with_demos_deterministic_and_compiled_once(demos):
     before = acer.trace_counts()["update_step"]
-    s1, h1 = acer.train_acer(TINY, HYPER, seed=1, demos=demos, num_iterations=ITERS)
+    c1, h1 = _train(TINY, 1, demos, ITERS)
     after_first = acer.trace_counts()["update_step"]
-    s2, h2 = acer.train_acer(TINY, HYPER, seed=1, demos=demos, num_iterations=ITERS)
+    c2, h2 = _train(TINY, 1, demos, ITERS)
     # one trace for both phases (pretraining and after), all updates, and both runs
     assert after_first - before == 1
     assert acer.trace_counts()["update_step"] == after_first
     _finite(h1)
-    assert h1[-1]["frames"] == ITERS * 2 * 5 * 4
-    assert int(s1.step) == sum(m["updates"] for m in h1) > ITERS  # replay updates happened
+    assert len(h1) == ITERS and h1[-1]["frames"] == ITERS * 2 * 5 * 4
+    assert h1[-1]["env_steps"] == ITERS * 2 * 5 < 200
+    assert int(c1.state.step) == h1[-1]["updates"] > ITERS  # replay updates happened
+    assert int(c1.iteration) == ITERS
     pre = [m["pretraining"] for m in h1]
     assert pre[0] == 1.0 and pre[-1] == 0.0  # crossed the end of pretraining
     assert any(m["expert_loss"] != 0.0 or m["expert_hinge"] != 0.0 for m in h1)
     assert h1[-1]["expert_x"] == 0.0  # expert branch off after pretraining
-    assert sum(m["episodes"] > 0 for m in h1) > 0
+    assert h1[-1]["episodes"] > 0 and any("episode_return" in m for m in h1)
     # determinism for a fixed seed
-    for a, b in zip(jax.tree.leaves(s1), jax.tree.leaves(s2), strict=True):
+    for a, b in zip(jax.tree.leaves(c1), jax.tree.leaves(c2), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert [m["loss"] for m in h1] == [m["loss"] for m in h2]
     # a different seed gives a different run
-    s3, _ = acer.train_acer(TINY, HYPER, seed=2, demos=demos, num_iterations=2)
+    c3, _ = _train(TINY, 2, demos, 2)
     assert not np.array_equal(
-        np.asarray(jax.tree.leaves(s3.params)[0]), np.asarray(jax.tree.leaves(s1.params)[0])
+        np.asarray(jax.tree.leaves(c3.state.params)[0]),
+        np.asarray(jax.tree.leaves(c1.state.params)[0]),
     )
 
 
-def test_end_to_end_without_demos():
+def test_end_to_end_without_demos_xla_acting_and_resume(tmp_path):
     cfg = dataclasses.replace(TINY, fused_env=True)  # also exercises ALE's .xla() acting
-    state, hist = acer.train_acer(cfg, HYPER, seed=0, demos=None, num_iterations=8)
+    carry, hist = _train(cfg, 0, None, 3, run_dir=tmp_path)
     _finite(hist)
     assert all(m["pretraining"] == 0.0 and m["expert_loss"] == 0.0 for m in hist)
-    assert int(state.step) == sum(m["updates"] for m in hist)
+    assert int(carry.state.step) == hist[-1]["updates"]
+    assert (tmp_path / "checkpoint.npz").exists() and (tmp_path / "manifest.json").exists()
+    # resume from the checkpoint and go on to 6 iterations
+    carry2, hist2 = _train(cfg, 0, None, 6, run_dir=tmp_path)
+    assert len(hist2) == 6 and [r["chunk"] for r in hist2] == list(range(6))
+    assert hist2[:3] == hist[:3] or [r["loss"] for r in hist2[:3]] == [r["loss"] for r in hist]
+    assert int(carry2.iteration) == 6 and int(carry2.state.step) > int(carry.state.step)
+    _finite(hist2)
 
 
 def test_xla_rollout_equals_host_rollout():

@@ -26,6 +26,7 @@ TINY = acer.ACERConfig(
     hidden=32,
     env_threads=1,
     max_episode_frames=240,  # force episode ends (truncations) inside the short runs
+    fused_env=False,  # host loop here; the ALE .xla() path is tested below
 )
 ITERS = 12
 HYPER = acer.ACERHyper(pretrain_updates=6)

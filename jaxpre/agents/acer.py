@@ -83,7 +83,9 @@ class ACERConfig:
     episodic_life: bool = False
     use_fire_reset: bool = False
     env_threads: int = 0
-    fused_env: bool = False  # act through ALE's .xla() inside the jitted iteration
+    # act through ALE's .xla() in a jitted scan (measured a little faster than the host loop
+    # on CPU); falls back to the host loop where the ALE has no FFI target for the backend
+    fused_env: bool = True
 
     def __post_init__(self):
         atari.rom_name(self.game)
@@ -641,6 +643,15 @@ def _as_sampler(demos, config: ACERConfig):
     return make_segment_sampler(demos, config.demo_len, config.demo_batch)
 
 
+def xla_env_available() -> bool:
+    """Whether ALE's .xla() can run on jax's default backend (CPU always; GPU only with a
+    CUDA build of ale-py)."""
+    import ale_py
+
+    backend = jax.default_backend()
+    return backend == "cpu" or (backend == "gpu" and hasattr(ale_py._ale_py, "VectorXLAStepGPU"))
+
+
 def train_acer(
     config: ACERConfig,
     hyper: ACERHyper,
@@ -687,6 +698,8 @@ def train_acer(
     per_chunk = max(1, min(int(iterations_per_chunk), n_iter))
     num_chunks = -(-n_iter // per_chunk)
     t = config.rollout_len
+    if config.fused_env and not xla_env_available():
+        config = dataclasses.replace(config, fused_env=False)
     live: dict[str, Any] = {}
 
     def start_env(it: int):
@@ -774,3 +787,212 @@ def make_policy_fn(config: ACERConfig, params, num_actions: int, seed: int = 0):
         return np.asarray(a)
 
     return policy
+
+
+# --------------------------------------------------------------------------------------
+# Saved policies and command-line entry points (wired in jaxpre.cli)
+# --------------------------------------------------------------------------------------
+
+
+def save_acer_policy(path, params, config: ACERConfig, num_actions: int, extra=None):
+    """Saves the ACER network in ``jaxpre.policies``' folder format (algo 'acer')."""
+    from jaxpre.policies import save_policy
+
+    return save_policy(
+        path,
+        params,
+        algo="acer",
+        env=config.game,
+        backend="ale-py",
+        observation_size=int(np.prod(atari.OBS_SHAPE)),
+        action_size=num_actions,
+        hidden=[config.hidden],
+        extra=extra,
+    )
+
+
+def load_acer_policy(path):
+    """Returns ``(config, params, meta)`` from a folder written by :func:`save_acer_policy`."""
+    import json
+    from pathlib import Path
+
+    from flax import serialization
+
+    d = Path(path)
+    if not (d / "policy.json").exists() or not (d / "params.msgpack").exists():
+        raise FileNotFoundError(f"{d} is not a saved policy (needs policy.json, params.msgpack)")
+    meta = json.loads((d / "policy.json").read_text())
+    if meta.get("algo") != "acer":
+        raise ValueError(f"{d}: algo {meta.get('algo')!r}, expected 'acer'")
+    config = ACERConfig(game=meta["env"], hidden=int(meta["hidden"][0]))
+    template = init(config, int(meta["action_size"]), jax.random.PRNGKey(0)).params
+    params = serialization.from_bytes(template, (d / "params.msgpack").read_bytes())
+    return config, params, meta
+
+
+QUICKSTART = dict(num_envs=4, replay_frames_per_env=1000, total_frames=200_000)
+
+
+@dataclasses.dataclass
+class TrainACERArgs:
+    """Train ACER on an Atari game, with expert pretraining when --demos is given."""
+
+    game: str = "breakout"
+    """airraid, breakout, carnival, crazyclimber or gopher."""
+    preset: str = "paper"
+    """'paper' (16 envs, 5000 frames of replay per env, 10M frames) or 'quickstart'
+    (4 envs, 1000 frames per env, 200k frames: a CPU smoke run)."""
+    demos: str | None = None
+    """Demonstration .npz (from `jaxpre demos atari`). Without it: the ACER baseline."""
+    pretrain_updates: int | None = None
+    """Updates with the expert loss (default 30,000)."""
+    total_frames: int | None = None
+    """Run length in emulator frames (default: the preset's)."""
+    seed: int = 0
+    """Random seed."""
+    run_dir: str | None = None
+    """Output folder (log.csv, checkpoint.npz, manifest.json). Default runs/acer-GAME-...."""
+    resume: bool = True
+    """Continue from run_dir's checkpoint if there is one."""
+    host_env: bool = False
+    """Act with the host loop instead of ALE's .xla() inside a jitted scan (the default)."""
+    iterations_per_chunk: int = 50
+    """Iterations per log row."""
+    checkpoint_every: int = 10
+    """Chunks between checkpoints (a checkpoint holds the whole replay)."""
+    save_policy: str | None = None
+    """Also save the final network here (a policy folder, for `jaxpre demos atari`)."""
+    set: tuple[str, ...] = ()
+    """Overrides KEY=VALUE of ACERConfig / ACERHyper fields, e.g. --set num_envs=8 lr=1e-4."""
+
+
+def acer_from_args(a: TrainACERArgs) -> tuple[ACERConfig, ACERHyper]:
+    from jaxpre.cli import _check_sets, apply_overrides
+
+    if a.preset not in ("paper", "quickstart"):
+        raise SystemExit(f"--preset must be 'paper' or 'quickstart', got {a.preset!r}")
+    config, hyper = preset(a.game, **(QUICKSTART if a.preset == "quickstart" else {}))
+    _check_sets(a.set, config, hyper)
+    config = apply_overrides(config, a.set, what="config")
+    hyper = apply_overrides(hyper, a.set, what="hyper")
+    if a.total_frames is not None:
+        config = dataclasses.replace(config, total_frames=a.total_frames)
+    if a.host_env:
+        config = dataclasses.replace(config, fused_env=False)
+    if a.pretrain_updates is not None:
+        hyper = hyper.replace(pretrain_updates=int(a.pretrain_updates))
+    return config, hyper
+
+
+def cli_main(argv):
+    """``jaxpre train acer ...``"""
+    import tyro
+
+    a = tyro.cli(TrainACERArgs, args=list(argv), prog="jaxpre train acer")
+    config, hyper = acer_from_args(a)
+    d = None
+    if a.demos:
+        from jaxpre import demos as demos_mod
+
+        d = demos_mod.load(a.demos, segment_length=config.demo_len)
+        if d.frame_stack != 4 or not d.discrete:
+            raise SystemExit(f"{a.demos}: ACER needs discrete Atari demos with frame_stack=4")
+        n_act = d.metadata.get("num_actions")
+        if n_act is not None and int(n_act) != atari.num_actions(config.game):
+            raise SystemExit(f"{a.demos}: {n_act} actions, {config.game} has a different set")
+    run_dir = a.run_dir or f"runs/acer-{config.game}-s{a.seed}" + ("-demos" if d else "")
+    carry, rows = train_acer(
+        config,
+        hyper,
+        seed=a.seed,
+        demos=d,
+        run_dir=run_dir,
+        iterations_per_chunk=a.iterations_per_chunk,
+        checkpoint_every=a.checkpoint_every,
+        resume=a.resume,
+    )
+    if a.save_policy:
+        last = next((r["episode_return"] for r in reversed(rows) if r.get("episode_return")), None)
+        save_acer_policy(
+            a.save_policy,
+            carry.state.params,
+            config,
+            atari.num_actions(config.game),
+            extra={"final_episode_return": last, "frames": rows[-1]["frames"], "run": run_dir},
+        )
+    ret = next((r["episode_return"] for r in reversed(rows) if r.get("episode_return")), None)
+    print(f"done: {rows[-1]['frames']:,} frames, last episode return {ret}; logs in {run_dir}")
+
+
+@dataclasses.dataclass
+class DemosAtariArgs:
+    """Record Atari demonstrations with a saved ACER policy (`jaxpre train acer --save-policy`)."""
+
+    policy: str = "data/experts/breakout"
+    """Policy folder."""
+    episodes: int = 10
+    """Number of complete episodes to record."""
+    num_envs: int = 4
+    """Parallel envs while recording."""
+    seed: int = 0
+    """Random seed (env and action sampling)."""
+    out: str | None = None
+    """Output .npz (default data/demos/GAME.npz)."""
+
+
+def demos_cli_main(argv):
+    """``jaxpre demos atari ...``: the expert samples from its softmax policy."""
+    import tyro
+
+    from jaxpre import demos as demos_mod
+
+    a = tyro.cli(DemosAtariArgs, args=list(argv), prog="jaxpre demos atari")
+    config, params, meta = load_acer_policy(a.policy)
+    config = dataclasses.replace(config, num_envs=a.num_envs)
+    env = atari.HostAtari(config.env_spec, seed=a.seed)
+    policy = make_policy_fn(config, params, env.num_actions, seed=a.seed)
+    d = demos_mod.collect_host(
+        env,
+        policy,
+        a.episodes,
+        policy_source=str(a.policy),
+        env_id=config.game,
+        extra={"policy": meta},
+    )
+    env.close()
+    out = a.out or f"data/demos/{config.game}.npz"
+    d.save(out)
+    r = d.returns
+    print(f"{d.num_episodes} episodes, {d.num_steps} steps, return {r.mean():.1f} -> {out}")
+
+
+def bench(num_envs: int = 4, iterations: int = 10, xla_env: bool = True, seed: int = 0):
+    """Env steps/s of acting alone and of whole ACER iterations (paper network, 20-step
+    rollouts, replay ratio 4), after one warm-up iteration. Returns a dict."""
+    config = ACERConfig(num_envs=num_envs, replay_frames_per_env=500, fused_env=xla_env)
+    carry, rows = train_acer(
+        config, ACERHyper(), seed, num_iterations=1 + iterations, iterations_per_chunk=1,
+        progress=False,
+    )  # fmt: skip
+    wall = sum(r["wall_s"] for r in rows[1:])
+    steps = iterations * config.rollout_len * num_envs
+    return {
+        "num_envs": num_envs,
+        "xla_env": xla_env,
+        "env_steps_per_s": steps / wall,
+        "updates_per_iteration": (rows[-1]["updates"] - rows[0]["updates"]) / iterations,
+        "device": jax.devices()[0].device_kind,
+    }
+
+
+def bench_cli_main(argv):
+    """``jaxpre bench acer [--num-envs N] [--iterations K] [--host-env]``."""
+    import argparse
+    import json
+
+    p = argparse.ArgumentParser(prog="jaxpre bench acer")
+    p.add_argument("--num-envs", type=int, default=4)
+    p.add_argument("--iterations", type=int, default=10)
+    p.add_argument("--host-env", action="store_true", help="host loop instead of ALE .xla()")
+    a = p.parse_args(list(argv))
+    print(json.dumps(bench(a.num_envs, a.iterations, not a.host_env)))

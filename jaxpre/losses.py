@@ -333,7 +333,7 @@ def acer_policy_loss(
     pi = jax.lax.stop_gradient(jnp.exp(log_pi))
     q = jax.lax.stop_gradient(q_t)
     v = jnp.sum(pi * q, axis=-1)
-    rho = pi / jnp.maximum(mu_t, 1e-8)
+    rho = pi / jnp.maximum(jax.lax.stop_gradient(mu_t), 1e-8)
     rho_a = jnp.take_along_axis(rho, a_t[:, None], axis=-1)[:, 0]
     log_pi_a = jnp.take_along_axis(log_pi, a_t[:, None], axis=-1)[:, 0]
     adv_ret = jax.lax.stop_gradient(q_ret_t) - v

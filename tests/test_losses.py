@@ -959,11 +959,6 @@ def test_acer_policy_loss_on_policy_reduces_to_plain_pg():
     close(loss, -log_softmax(logits)[np.arange(len(a)), a] * (q_ret - v))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="acer_policy_loss leaves min(c, rho) differentiable in mu_t (rho = stop(pi)/mu), "
-    "contrary to its docstring ('the weights ... are constants'); lead to decide",
-)
 def test_acer_policy_loss_weights_are_constant_in_mu():
     rng = np.random.default_rng(5)
     logits, a, mu, q, q_ret = make_acer_step(rng)

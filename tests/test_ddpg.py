@@ -1,0 +1,175 @@
+"""DDPG end to end on tiny halfcheetah runs: finite metrics, one trace for both phases,
+determinism, resume == straight run, clear errors, and the env's truncation handling."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxpre.agents import ddpg
+from jaxpre.demos import Demonstrations
+from jaxpre.envs.brax import make_env
+
+CFG = ddpg.DDPGConfig(
+    env="halfcheetah",
+    num_envs=4,
+    updates_per_step=2,
+    episode_length=20,
+    hidden=(16, 16),
+    batch_size=16,
+    buffer_size=1_000,
+    learning_starts=16,
+    iterations_per_chunk=25,
+    total_sim_steps=300,  # 3 chunks of 100 simulation steps
+    demo_segment_length=5,
+    demo_batch_size=4,
+    eval_envs=2,
+)
+# 50 updates per chunk: pretraining ends inside the second chunk.
+HYPER = ddpg.DDPGHyper(pretrain_updates=70.0)
+
+
+def synthetic_demos(obs_size=17, act_size=6, episodes=3, length=12, seed=0):
+    rng = np.random.default_rng(seed)
+    obs = [rng.normal(size=(length, obs_size)).astype(np.float32) for _ in range(episodes)]
+    act = [rng.uniform(-1, 1, size=(length, act_size)).astype(np.float32) for _ in range(episodes)]
+    rew = [np.zeros(length, np.float32) for _ in range(episodes)]
+    return Demonstrations.from_episodes(
+        obs, act, rew, env_id="halfcheetah", backend="mjx", policy_source="synthetic"
+    )
+
+
+@pytest.fixture(scope="module")
+def demos():
+    return synthetic_demos()
+
+
+def _run(demos=None, seed=0, run_dir=None, progress_fn=None, hyper=HYPER):
+    return ddpg.train_ddpg(
+        CFG,
+        hyper,
+        seed=seed,
+        demos=demos,
+        run_dir=run_dir,
+        progress=False,
+        progress_fn=progress_fn,
+    )
+
+
+@pytest.fixture(scope="module")
+def pretrained_run(demos, tmp_path_factory):
+    d = tmp_path_factory.mktemp("straight")
+    state, rows = _run(demos, run_dir=d)
+    return state, rows, d
+
+
+def test_runs_with_demos_give_finite_metrics_and_both_phases(pretrained_run):
+    state, rows, _ = pretrained_run
+    assert [r["sim_steps"] for r in rows] == [100, 200, 300]
+    assert rows[-1]["train_steps"] > rows[0]["train_steps"] > 0
+    for r in rows:
+        for k in ("critic_loss", "actor_loss", "q", "eval_return"):
+            assert np.isfinite(r[k]), (k, r)
+    # pretraining is on for all of chunk 0, partly in chunk 1, off in chunk 2
+    assert rows[0]["pretraining"] == pytest.approx(1.0)
+    assert 0.0 < rows[1]["pretraining"] < 1.0
+    assert rows[2]["pretraining"] == 0.0
+    assert rows[0]["expert_hinge"] >= 0.0 and np.isfinite(rows[0]["expert_x"])
+    assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(state.actor))
+
+
+def test_baseline_without_demos_runs():
+    _, rows = _run(None)
+    assert len(rows) == 3 and all(np.isfinite(r["critic_loss"]) for r in rows)
+    assert all(r["pretraining"] == 0.0 for r in rows)
+
+
+def test_compiled_step_traced_once_across_both_phases(demos):
+    agent = ddpg.make_ddpg(CFG, demos)
+    h = HYPER.as_arrays()
+    arrays = ddpg.demo_arrays(demos, CFG)
+    state = jax.jit(agent.init)(jax.random.PRNGKey(0), h)
+    chunk = jax.jit(agent.chunk)
+    phases = []
+    for _ in range(3):
+        state, m = chunk(state, h, arrays)
+        phases.append(float(m["pretraining"]))
+    assert phases[0] == 1.0 and phases[-1] == 0.0
+    # a new value of a traced hyperparameter does not retrace either
+    state, _ = chunk(state, h.replace(lambda_q=jnp.float32(0.5)), arrays)
+    assert len(agent.trace_count) == 1
+
+
+def test_same_seed_same_metrics(pretrained_run, demos):
+    _, rows, _ = pretrained_run
+    _, again = _run(demos)
+    keys = ("critic_loss", "actor_loss", "q", "expert_hinge", "eval_return", "train_steps")
+    for a, b in zip(rows, again, strict=True):
+        for k in keys:
+            assert a[k] == b[k], k
+
+
+def test_resume_equals_straight_run(pretrained_run, demos, tmp_path):
+    state, rows, _ = pretrained_run
+
+    class Killed(Exception):
+        pass
+
+    def kill_after_first(chunk, row):
+        if chunk == 0:
+            raise Killed
+
+    with pytest.raises(Killed):
+        _run(demos, run_dir=tmp_path, progress_fn=kill_after_first)
+    resumed, rows2 = _run(demos, run_dir=tmp_path)
+    assert [r["chunk"] for r in rows2] == [0, 1, 2]
+    for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(resumed), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert rows2[-1]["eval_return"] == rows[-1]["eval_return"]
+    text = (tmp_path / "log.csv").read_text().strip().splitlines()
+    assert len(text) == 4  # header + 3 rows, none written twice
+    assert (tmp_path / "manifest.json").exists()
+
+
+def test_wrong_shaped_demos_fail_before_compile():
+    bad = synthetic_demos(obs_size=11)
+    with pytest.raises(ValueError, match="obs"):
+        ddpg.make_ddpg(CFG, bad)
+    with pytest.raises(ValueError, match="demo_arrays"):
+        agent = ddpg.make_ddpg(CFG, synthetic_demos())
+        agent.chunk(None, HYPER.as_arrays(), None)
+
+
+def test_bad_config_and_env_errors():
+    with pytest.raises(ValueError, match="num_envs"):
+        dataclasses.replace(CFG, num_envs=0)
+    with pytest.raises(ValueError, match="noise"):
+        dataclasses.replace(CFG, noise="pink")
+    with pytest.raises(ValueError, match="unknown env"):
+        make_env("ant")
+    with pytest.raises(ValueError, match="unknown backend"):
+        make_env("hopper", backend="warp")
+
+
+def test_env_keeps_truncation_apart_and_returns_pre_reset_obs():
+    env = make_env("halfcheetah", num_envs=2, episode_length=3)
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    step = jax.jit(env.step)
+    a = jnp.full((2, env.action_size), 0.5)
+    outs = []
+    for _ in range(3):
+        state, out = step(state, a)
+        outs.append(out)
+    np.testing.assert_array_equal(np.asarray(outs[1].truncated), [0.0, 0.0])
+    np.testing.assert_array_equal(np.asarray(outs[2].truncated), [1.0, 1.0])
+    np.testing.assert_array_equal(np.asarray(outs[2].terminated), [0.0, 0.0])
+    # the true final observation is returned, the state restarts from the first obs
+    assert not np.allclose(np.asarray(outs[2].next_obs), np.asarray(state.obs))
+    np.testing.assert_allclose(np.asarray(state.obs), np.asarray(state.first_obs))
+    np.testing.assert_array_equal(np.asarray(state.steps), [0, 0])
+    with pytest.raises(ValueError, match="action must have shape"):
+        env.step(state, jnp.zeros((3, env.action_size)))

@@ -8,8 +8,8 @@ GAME    ?= breakout
 BACKEND ?= mjx
 OUTDIR  ?= runs
 
-.PHONY: install test lint format quickstart demos demos-all demos-atari bench bench-ddpg \
-        bench-acer bench-sweep sweep-paper clean
+.PHONY: install test lint format quickstart demos demos-all demos-atari acer-paper bench \
+        bench-ddpg bench-acer bench-sweep sweep-paper clean
 
 install: $(STAMP)
 
@@ -29,6 +29,50 @@ lint: $(STAMP)
 format: $(STAMP)
 	$(BIN)/ruff format jaxpre tests experiments
 	$(BIN)/ruff check --fix jaxpre tests experiments
+
+# The project's main job: DDPG with and without pretraining on halfcheetah, minutes on a CPU.
+quickstart: $(STAMP)
+	$(BIN)/python experiments/quickstart.py $(OUTDIR)/quickstart
+
+# Expert policy and demonstrations for one MuJoCo task, from scratch (meant for the GPU).
+demos: $(STAMP)
+	$(BIN)/python experiments/gpu_ddpg.py experts $(ENV)
+	$(BIN)/python experiments/gpu_ddpg.py demos $(ENV) 10 1000
+
+demos-all:
+	$(MAKE) demos ENV=halfcheetah
+	$(MAKE) demos ENV=hopper
+	$(MAKE) demos ENV=walker2d
+
+# ACER expert for one game and its demonstrations (uint8 frames).
+demos-atari: $(STAMP)
+	$(BIN)/jaxpre train acer --game $(GAME) --pretrain-updates 0 --run-dir $(OUTDIR)/acer-expert-$(GAME) --save-policy data/experts/$(GAME)
+	$(BIN)/jaxpre demos atari --policy data/experts/$(GAME) --episodes 10 --out data/demos/$(GAME).npz
+
+# The paper's ACER comparison on one game: baseline and pretrained.
+acer-paper: $(STAMP)
+	$(BIN)/jaxpre train acer --game $(GAME) --run-dir $(OUTDIR)/acer-$(GAME)
+	$(BIN)/jaxpre train acer --game $(GAME) --demos data/demos/$(GAME).npz --run-dir $(OUTDIR)/acer-$(GAME)-demos
+
+# The paper's DDPG comparison as one vmapped sweep: lambda_Q = lambda_pi = 1 with 30,000
+# pretraining updates against the baseline, over seeds, on one MuJoCo task.
+SEEDS ?= 8
+sweep-paper: $(STAMP)
+	$(BIN)/jaxpre sweep ddpg --env $(ENV) --preset gpu --demos data/demos/$(ENV).npz --seeds $(SEEDS) \
+	  --grid pretrain_updates=0,30000 --out $(OUTDIR)/sweep-paper-$(ENV)
+
+# Benchmarks (GPU): numbers go to results/bench/.
+bench: bench-ddpg bench-sweep bench-acer
+
+bench-ddpg: $(STAMP)
+	$(BIN)/python experiments/bench_ddpg.py
+
+bench-sweep: $(STAMP)
+	$(BIN)/python experiments/bench_sweep.py
+
+bench-acer: $(STAMP)
+	$(BIN)/jaxpre bench acer --num-envs 16 --iterations 20
+	$(BIN)/jaxpre bench acer --num-envs 16 --iterations 20 --host-env
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -296,8 +296,7 @@ def _lazy(module: str, fn: str):
 COMMANDS[("train", "acer")] = _lazy("jaxpre.agents.acer", "cli_main")
 COMMANDS[("demos", "atari")] = _lazy("jaxpre.agents.acer", "demos_cli_main")
 COMMANDS[("sweep", "ddpg")] = _lazy("jaxpre.sweep", "cli_main")
-COMMANDS[("bench", "ddpg")] = _lazy("jaxpre.bench", "ddpg_main")
-COMMANDS[("bench", "acer")] = _lazy("jaxpre.bench", "acer_main")
+COMMANDS[("bench", "acer")] = _lazy("jaxpre.agents.acer", "bench_cli_main")
 
 
 def usage() -> str:

@@ -71,8 +71,7 @@ bench-sweep: $(STAMP)
 	$(BIN)/python experiments/bench_sweep.py
 
 bench-acer: $(STAMP)
-	$(BIN)/jaxpre bench acer --num-envs 16 --iterations 20
-	$(BIN)/jaxpre bench acer --num-envs 16 --iterations 20 --host-env
+	$(BIN)/python experiments/bench_acer.py --num-envs 16 --iterations 20
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

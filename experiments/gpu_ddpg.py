@@ -42,7 +42,7 @@ def _keep(run_dir: str, dest: str):
 def experts(envs):
     for env in envs or ("halfcheetah", "hopper", "walker2d"):
         cfg = dataclasses.replace(WIDE, env=env, total_sim_steps=EXPERT_STEPS)
-        hyper = ddpg.PRESETS["lillicrap"]
+        hyper = ddpg.PRESETS["tuned"]
         t = time.time()
         state, rows = ddpg.train_ddpg(
             cfg,
@@ -58,7 +58,7 @@ def experts(envs):
             state,
             cfg,
             rows,
-            extra={"preset": "gpu-wide", "lr_preset": "lillicrap"},
+            extra={"preset": "gpu-wide", "hyper_preset": "tuned"},
         )
         _keep(f"runs/expert-{env}", f"results/experts/{env}")
         ev = [r["eval_return"] for r in rows if "eval_return" in r]
@@ -96,7 +96,7 @@ def baseline1m(presets, seeds=2):
     import jax.numpy as jnp
     import numpy as np
 
-    presets = presets or ["paper", "lillicrap"]
+    presets = presets or ["paper", "lillicrap", "tuned"]
     cfg = dataclasses.replace(WIDE, env="halfcheetah", total_sim_steps=1_000_000)
     agent = ddpg.make_ddpg(cfg)
     hypers = [ddpg.PRESETS[p].as_arrays() for p in presets for _ in range(seeds)]

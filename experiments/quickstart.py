@@ -21,7 +21,7 @@ from jaxpre.plotting import plot_runs
 OUT = Path(sys.argv[1] if len(sys.argv) > 1 else "runs/quickstart")
 DEMOS = Path("data/demos/halfcheetah.npz")
 CONFIG = ddpg.CONFIG_PRESETS["quickstart"]
-HYPER = ddpg.PRESETS["paper"].replace(pretrain_updates=2_000.0)
+HYPER = ddpg.PRESETS["tuned"].replace(pretrain_updates=2_000.0)
 EVAL_EVERY = 3
 
 

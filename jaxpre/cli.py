@@ -72,8 +72,9 @@ class TrainDDPG:
     preset: Literal["paper", "gpu", "quickstart"] = "paper"
     """Static preset: 'paper' (2 envs, 1 update per step), 'gpu' (128 envs, 64 updates per
     step, the same ratio), 'quickstart' (small and short, for a CPU)."""
-    lr_preset: Literal["paper", "lillicrap"] = "paper"
-    """Learning rates: 'paper' (actor 1e-3, critic 1e-4, as printed) or 'lillicrap' (reversed)."""
+    hyper_preset: Literal["tuned", "paper", "lillicrap"] = "tuned"
+    """'paper': actor lr 1e-3, critic 1e-4, critic L2 1e-2, as printed; 'lillicrap': the
+    rates reversed, as in Lillicrap et al.; 'tuned' (default): Lillicrap's rates, no L2."""
     demos: str | None = None
     """Demonstration file (.npz from `jaxpre demos collect`). Without it: the DDPG baseline."""
     pretrain_updates: int | None = None
@@ -98,7 +99,7 @@ def ddpg_from_args(a: TrainDDPG):
     from jaxpre.agents import ddpg
 
     config = dataclasses.replace(ddpg.CONFIG_PRESETS[a.preset], env=a.env, backend=a.backend)
-    hyper = ddpg.PRESETS[a.lr_preset]
+    hyper = ddpg.PRESETS[a.hyper_preset]
     if a.preset == "quickstart":
         hyper = hyper.replace(pretrain_updates=2_000.0)
     _check_sets(a.set, config, hyper)
@@ -156,8 +157,8 @@ class DemosExpert:
     """Brax backend."""
     preset: Literal["paper", "gpu", "quickstart"] = "gpu"
     """Static preset of the training run (see `jaxpre train ddpg --help`)."""
-    lr_preset: Literal["paper", "lillicrap"] = "paper"
-    """Learning-rate preset."""
+    hyper_preset: Literal["tuned", "paper", "lillicrap"] = "tuned"
+    """Hyperparameter preset (see `jaxpre train ddpg --help`)."""
     total_sim_steps: int = 300_000
     """A modest budget: the paper's experts are good but not optimal."""
     seed: int = 0
@@ -176,7 +177,7 @@ def demos_expert_main(argv):
         env=a.env,
         backend=a.backend,
         preset=a.preset,
-        lr_preset=a.lr_preset,
+        hyper_preset=a.hyper_preset,
         total_sim_steps=a.total_sim_steps,
         seed=a.seed,
         set=a.set,

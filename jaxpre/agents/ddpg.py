@@ -124,11 +124,16 @@ class DDPGHyper:
         return jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), self)
 
 
-# The paper prints actor 1e-3 and critic 1e-4 (the reverse of Lillicrap et al.).
+# Hyperparameter presets. The paper prints actor 1e-3 and critic 1e-4, the reverse of
+# Lillicrap et al.'s actor 1e-4 and critic 1e-3; both use critic L2 weight decay 1e-2.
+# 'tuned' (the default) keeps Lillicrap's rates and drops the weight decay: on the CPU
+# quickstart scale (40k halfcheetah steps, one seed each) only it learned; see the README.
 PRESETS: dict[str, DDPGHyper] = {
-    "paper": DDPGHyper(actor_lr=1e-3, critic_lr=1e-4),
-    "lillicrap": DDPGHyper(actor_lr=1e-4, critic_lr=1e-3),
+    "paper": DDPGHyper(actor_lr=1e-3, critic_lr=1e-4, critic_weight_decay=1e-2),
+    "lillicrap": DDPGHyper(actor_lr=1e-4, critic_lr=1e-3, critic_weight_decay=1e-2),
+    "tuned": DDPGHyper(actor_lr=1e-4, critic_lr=1e-3, critic_weight_decay=0.0),
 }
+DEFAULT_PRESET = "tuned"
 
 
 # Static presets. Each keeps the paper's simulation-to-training ratio of 2 (60,000 simulation
@@ -238,7 +243,9 @@ class DDPG:
         td = jax.vmap(losses.ddpg_critic_loss, in_axes=(0, 0, 0, 0, None))(
             q, batch.reward, batch.terminated, q_next, hyper.gamma
         )
-        l2 = sum(jnp.sum(w**2) for w in jax.tree.leaves(critic) if w.ndim >= 2)
+        # L2 weight decay on the hidden layers' kernels (not biases, not the output layer),
+        # as in OpenAI baselines' DDPG
+        l2 = sum(jnp.sum(w**2) for w in jax.tree.leaves(critic) if w.ndim >= 2 and w.shape[-1] > 1)
         critic_loss = jnp.mean(td) + 0.5 * hyper.critic_weight_decay * l2
         q_pi = self.critic_fn(
             jax.lax.stop_gradient(critic), batch.obs, self.actor_fn(actor, batch.obs)

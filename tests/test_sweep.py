@@ -1,0 +1,396 @@
+"""Sweeps: one vmapped program equals the separate runs, never retraces for new grid values,
+shards over forced CPU devices with the same results, refuses static grid keys and sweeps
+that won't fit, and its summary statistics match a plain numpy reference."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from jaxpre import sweep
+from jaxpre.agents import ddpg
+from jaxpre.demos import Demonstrations
+
+# 3 chunks of 25 iterations (100 simulation steps, 50 updates each): test_ddpg.py's config,
+# so the single runs share that file's compiled programs through the persistent cache.
+CFG = ddpg.DDPGConfig(
+    env="halfcheetah",
+    num_envs=4,
+    updates_per_step=2,
+    episode_length=20,
+    hidden=(16, 16),
+    batch_size=16,
+    buffer_size=1_000,
+    learning_starts=16,
+    iterations_per_chunk=25,
+    total_sim_steps=300,
+    demo_segment_length=5,
+    demo_batch_size=4,
+    eval_envs=2,
+)
+HYPER = ddpg.DDPGHyper(lambda_q=1.0, lambda_pi=1.0)
+# point 0: no pretraining (the baseline); point 1: pretraining ends inside chunk 1
+GRID = {"pretrain_updates": [0.0, 70.0]}
+SEEDS = 2
+KEYS = ("critic_loss", "actor_loss", "q", "expert_hinge", "pretraining")
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def synthetic_demos(obs_size=17, act_size=6, episodes=3, length=12, seed=0):
+    rng = np.random.default_rng(seed)
+    obs = [rng.normal(size=(length, obs_size)).astype(np.float32) for _ in range(episodes)]
+    act = [rng.uniform(-1, 1, size=(length, act_size)).astype(np.float32) for _ in range(episodes)]
+    rew = [np.zeros(length, np.float32) for _ in range(episodes)]
+    return Demonstrations.from_episodes(
+        obs, act, rew, env_id="halfcheetah", backend="mjx", policy_source="synthetic"
+    )
+
+
+@pytest.fixture(scope="module")
+def demos():
+    return synthetic_demos()
+
+
+@pytest.fixture(scope="module")
+def agents(demos):
+    """One agent with and one without demonstrations (building one costs seconds)."""
+    return ddpg.make_ddpg(CFG, demos), ddpg.make_ddpg(CFG, None)
+
+
+@pytest.fixture(scope="module")
+def swept(demos, agents, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep")
+    prog = sweep.make_program(CFG, demos, batch=4, agent=agents[0])
+    before = len(prog.agent.trace_count)
+    res = sweep.run_sweep(
+        CFG,
+        HYPER,
+        GRID,
+        SEEDS,
+        demos=demos,
+        out_dir=out,
+        progress=False,
+        program=prog,
+        keep_actors=True,
+    )
+    assert len(prog.agent.trace_count) == before + 1  # one trace for the whole sweep
+    return res, out, prog
+
+
+def _single_run(agent, hyper, seed, arrays):
+    """One unbatched run, keyed and evaluated as ``ddpg.train_ddpg`` does."""
+    h = hyper.as_arrays()
+    k_init, k_eval = jax.random.split(jax.random.PRNGKey(seed))
+    state = jax.jit(agent.init)(k_init, h)
+    chunk, evaluate = jax.jit(agent.chunk), jax.jit(agent.evaluate)
+    rows = []
+    for c in range(CFG.num_chunks):
+        state, m = chunk(state, h, arrays)
+        m = {k: float(v) for k, v in jax.device_get(m).items()}
+        m["eval_return"] = float(evaluate(state.actor, jax.random.fold_in(k_eval, c)))
+        rows.append(m)
+    return rows, jax.device_get(state.actor)
+
+
+@pytest.fixture(scope="module")
+def separate(demos, agents):
+    """The 4 runs one by one; point 0 (no pretraining) WITHOUT demonstrations."""
+    arrays = ddpg.demo_arrays(demos, CFG)
+    runs = {}
+    for p, pu in enumerate(GRID["pretrain_updates"]):
+        for s in range(SEEDS):
+            h = HYPER.replace(pretrain_updates=pu)
+            if p == 0:
+                runs[p, s] = _single_run(agents[1], h, s, None)
+            else:
+                runs[p, s] = _single_run(agents[0], h, s, arrays)
+    return runs
+
+
+def _close(a, b, **kw):
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-4, atol=2e-4, **kw)
+
+
+def _close_eval(a, b, **kw):
+    # A batched matmul rounds differently from an unbatched one; contact physics amplifies
+    # those last-bit parameter differences in the returns (up to ~0.3% seen; losses 1e-6).
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-2, atol=5e-2, **kw)
+
+
+def _close_curves(got: dict, rows: list, idx, msg=""):
+    for k in ("sim_steps", "train_steps"):
+        np.testing.assert_array_equal(got[k][idx], [r[k] for r in rows], err_msg=msg + k)
+    for k in KEYS:
+        _close(got[k][idx], [r[k] for r in rows], err_msg=msg + k)
+    for k in ("eval_return", "train_return"):
+        _close_eval(got[k][idx], [r[k] for r in rows], err_msg=msg + k)
+
+
+def test_vmapped_sweep_equals_separate_runs(swept, separate):
+    res, _, _ = swept
+    assert res.curves["eval_return"].shape == (2, SEEDS, 3)
+    assert res.batch == 4 and res.pieces == 1
+    for (p, s), (rows, actor) in separate.items():
+        _close_curves(res.curves, rows, (p, s), f"point {p} seed {s}: ")
+        for a, b in zip(jax.tree.leaves(res.actors), jax.tree.leaves(actor), strict=True):
+            _close(a[p, s], b, err_msg=f"actor params point {p} seed {s}")
+    # the runs really differ (seeds and grid values reach the batch members)
+    ev = res.curves["critic_loss"]
+    assert not np.allclose(ev[0, 0], ev[0, 1]) and not np.allclose(ev[0, 0], ev[1, 0])
+
+
+def test_no_pretraining_point_is_the_baseline(swept, separate):
+    """With demonstrations loaded, pretrain_updates=0 gives the no-demos run exactly."""
+    res, _, _ = swept
+    assert np.all(res.curves["pretraining"][0] == 0.0)
+    assert res.curves["pretraining"][1, :, 0].tolist() == [1.0, 1.0]
+    for s in range(SEEDS):
+        base = separate[0, s][0]
+        _close_curves(res.curves, base, (0, s), "baseline: ")
+        # ... and the pretraining point is not
+        assert not np.allclose(res.curves["critic_loss"][1, s], [r["critic_loss"] for r in base])
+
+
+def test_new_grid_values_do_not_retrace(demos, swept):
+    _, _, prog = swept  # compiled by the fixture: further grids must not trace again
+    agent = prog.agent
+    before = len(agent.trace_count)
+    short = dataclasses.replace(CFG, total_sim_steps=100)  # one chunk: same compiled program
+    grids = [
+        {"lambda_q": [0.0, 1.0]},
+        {"lambda_q": [0.3, 0.7]},
+        {"actor_lr": [1e-3, 3e-4], "lambda_pi": [0.5]},
+        {"pretrain_updates": [0.0, 5.0], "tau": [5e-3]},
+    ]
+    finals = []
+    for g in grids:
+        res = sweep.run_sweep(short, HYPER, g, 2, demos=demos, program=prog, progress=False)
+        finals.append(res.curves["critic_loss"][:, :, -1])
+    assert len(agent.trace_count) == before  # no grid value retraced
+    assert not np.allclose(finals[0], finals[1])  # the new values were used
+    # 8 runs in two sequential pieces of 4: the same program again, no new trace
+    g = {"lambda_q": [0.0, 1.0, 0.3, 0.7]}
+    res = sweep.run_sweep(short, HYPER, g, 2, demos=demos, chunk=4, program=prog, progress=False)
+    assert res.pieces == 2 and len(agent.trace_count) == before
+    _close(res.curves["critic_loss"][:2, :, -1], finals[0])
+    _close(res.curves["critic_loss"][2:, :, -1], finals[1])
+
+
+def test_static_or_unknown_grid_key_errors(demos):
+    with pytest.raises(ValueError, match="static DDPGConfig field.*recompile.*not sweepable"):
+        sweep.run_sweep(CFG, HYPER, {"num_envs": [2, 4]}, 1, progress=False)
+    with pytest.raises(ValueError, match="static"):
+        sweep.parse_grid(["buffer-size=10,20"])
+    with pytest.raises(ValueError, match="unknown grid key 'lamda_q'"):
+        sweep.check_grid({"lamda_q": [1]})
+    with pytest.raises(SystemExit, match="not sweepable"):
+        sweep.cli_main(["--grid", "hidden=16,32", "--seeds", "1"])
+
+
+def test_grid_parsing_and_files(tmp_path):
+    g = sweep.parse_grid(["lambda_q=0,0.5,1", "lambda-pi=0,1"])
+    assert g == {"lambda_q": [0.0, 0.5, 1.0], "lambda_pi": [0.0, 1.0]}
+    pts = sweep.grid_points(g)
+    assert len(pts) == 6 and pts[1] == {"lambda_q": 0.0, "lambda_pi": 1.0}
+    (tmp_path / "g.json").write_text(json.dumps({"grid": {"tau": [0.001, 0.005]}}))
+    (tmp_path / "g.toml").write_text("[grid]\nlambda_q = [0, 1]\ncritic_lr = [1e-4]\n")
+    assert sweep.load_grid_file(tmp_path / "g.json") == {"tau": [0.001, 0.005]}
+    assert sweep.load_grid_file(tmp_path / "g.toml") == {
+        "lambda_q": [0.0, 1.0],
+        "critic_lr": [1e-4],
+    }
+    h = sweep.batch_hyper(HYPER, pts)
+    np.testing.assert_allclose(np.asarray(h.lambda_pi), [0, 1, 0, 1, 0, 1])
+    np.testing.assert_allclose(np.asarray(h.tau), [HYPER.tau] * 6)
+
+
+def test_memory_estimate_and_refusal(demos, agents):
+    prog = sweep.make_program(CFG, demos, batch=8, agent=agents[0])
+    est = sweep.estimate_memory(prog, HYPER, ddpg.demo_arrays(demos, CFG))
+    # a halfcheetah transition: obs 17 + action 6 + reward + next_obs 17 + 2 flags, float32
+    assert est["replay_bytes_per_transition"] == 4 * (17 + 6 + 1 + 17 + 2)
+    assert est["replay_bytes"] == 8 * CFG.buffer_size * 4 * 43
+    assert est["required_bytes"] > est["replay_bytes"] > est["other_state_bytes"] > 0
+    gib = est["required_bytes"] / 2**30
+    with pytest.raises(sweep.SweepMemoryError, match=r"won't fit.*--chunk [1-7]\b.*buffer_size"):
+        sweep.check_memory(est, prog.devices, memory_gb=gib / 2)
+    sweep.check_memory(est, prog.devices, memory_gb=gib * 1.2)  # fits
+    with pytest.raises(sweep.SweepMemoryError, match="won't fit"):
+        sweep.run_sweep(
+            CFG, HYPER, {}, 8, demos=demos, program=prog, memory_gb=gib / 2, progress=False
+        )
+    with pytest.raises(SystemExit, match="won't fit"):
+        sweep.cli_main(
+            ["--seeds", "64", "--set", "buffer_size=1000000", "--memory-gb", "1", "--no-progress"]
+        )
+
+
+# --------------------------------------------------------------------- statistics
+
+
+def _ref_ci(values, n_boot=sweep.N_BOOT, seed=sweep.BOOT_SEED):
+    values = list(values)
+    n = len(values)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, n, size=(n_boot, n))
+    means = sorted(sum(values[j] for j in row) / n for row in idx)
+    # numpy's default percentile: linear interpolation at (n_boot - 1) * q
+    out = []
+    for q in (0.025, 0.975):
+        pos = (n_boot - 1) * q
+        lo = int(np.floor(pos))
+        hi = min(lo + 1, n_boot - 1)
+        out.append(means[lo] + (means[hi] - means[lo]) * (pos - lo))
+    return out
+
+
+def _ref_auc(x, y):
+    pts = [(a, b) for a, b in zip(x, y, strict=True) if b == b]
+    if len(pts) == 1:
+        return pts[0][1]
+    area = 0.0
+    for (x0, y0), (x1, y1) in zip(pts, pts[1:], strict=False):
+        area += (x1 - x0) * (y0 + y1) / 2
+    return area / (pts[-1][0] - pts[0][0])
+
+
+def _ref_steps(x, y, target):
+    for a, b in zip(x, y, strict=True):
+        if b == b and b >= target:
+            return a
+    return None
+
+
+def test_summary_statistics_match_numpy_reference():
+    rng = np.random.default_rng(123)
+    P, S, C = 3, 5, 6
+    steps = np.broadcast_to(np.arange(1, C + 1) * 100.0, (P, S, C)).copy()
+    ret = rng.normal(size=(P, S, C)).cumsum(axis=2) * 10
+    ret[:, :, 1] = np.nan  # a chunk without evaluation is skipped
+    ret[2] = -1e3  # point 2 never reaches the target
+    points = [{"lambda_q": v} for v in (0.0, 0.5, 1.0)]
+    rows, target = sweep.summarize(points, steps, ret)
+    finals = sorted(ret[:, :, -1].ravel())
+    assert target == pytest.approx(finals[len(finals) // 2])  # 15 runs: the middle one
+    for p, row in enumerate(rows):
+        fin = [ret[p, s, -1] for s in range(S)]
+        auc = [_ref_auc(steps[p, s], ret[p, s]) for s in range(S)]
+        tts = [_ref_steps(steps[p, s], ret[p, s], target) for s in range(S)]
+        reached = [t for t in tts if t is not None]
+        assert row["lambda_q"] == points[p]["lambda_q"] and row["seeds"] == S
+        assert row["final_mean"] == pytest.approx(sum(fin) / S)
+        assert [row["final_lo"], row["final_hi"]] == pytest.approx(_ref_ci(fin))
+        assert row["auc_mean"] == pytest.approx(sum(auc) / S)
+        assert [row["auc_lo"], row["auc_hi"]] == pytest.approx(_ref_ci(auc))
+        assert row["reached_frac"] == pytest.approx(len(reached) / S)
+        if reached:
+            assert row["steps_mean"] == pytest.approx(sum(reached) / len(reached))
+            assert [row["steps_lo"], row["steps_hi"]] == pytest.approx(_ref_ci(reached))
+        else:
+            assert np.isnan(row["steps_mean"]) and np.isnan(row["steps_lo"])
+    assert rows[2]["reached_frac"] == 0.0 and rows[0]["reached_frac"] > 0.0
+    # an explicit target
+    rows2, t2 = sweep.summarize(points, steps, ret, target=-1e9)
+    assert t2 == -1e9 and all(r["reached_frac"] == 1.0 for r in rows2)
+    assert rows2[0]["steps_mean"] == 100.0
+
+
+def test_output_files(swept):
+    res, out, _ = swept
+    with open(out / "curves.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 * SEEDS * 3
+    head = list(rows[0])
+    assert head[:9] == [
+        "point",
+        "pretrain_updates",
+        "seed",
+        "chunk",
+        "sim_steps",
+        "train_steps",
+        "eval_return",
+        "train_return",
+        *head[8:9],
+    ]
+    assert "critic_loss" in head and "expert_hinge" in head
+    r = rows[-1]
+    assert (r["point"], r["seed"], r["chunk"]) == ("1", "1", "2")
+    assert float(r["eval_return"]) == pytest.approx(res.curves["eval_return"][1, 1, 2])
+    with open(out / "summary.csv", newline="") as f:
+        summ = list(csv.DictReader(f))
+    assert [float(s["pretrain_updates"]) for s in summ] == GRID["pretrain_updates"]
+    assert float(summ[1]["final_mean"]) == pytest.approx(res.curves["eval_return"][1, :, -1].mean())
+    for k in ("final_lo", "final_hi", "auc_mean", "target", "reached_frac", "steps_mean"):
+        assert k in summ[0]
+    assert (out / "curves_pretrain_updates.png").stat().st_size > 1000
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["grid"] == GRID and man["seeds"] == [0, 1] and man["runs"] == 4
+    assert man["memory"]["replay_bytes"] == 4 * CFG.buffer_size * 4 * 43
+    assert res.sim_steps == 4 * 300 and res.sim_steps_per_s > 0
+    table = sweep.format_table(res.summary, list(GRID))
+    assert "final [95% CI]" in table and len(table.splitlines()) == 4
+
+
+# ------------------------------------------------------------------------ devices
+
+_SUB = textwrap.dedent(
+    """
+    import sys
+    import jax
+    import numpy as np
+    jax.config.update("jax_compilation_cache_dir", sys.argv[2])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    assert len(jax.devices()) == 4, jax.devices()
+    from jaxpre import sweep
+    from test_sweep import CFG, GRID, HYPER, SEEDS, synthetic_demos
+    d = synthetic_demos()
+    a = sweep.run_sweep(CFG, HYPER, GRID, SEEDS, demos=d, progress=False)
+    # 2 runs padded to the 4 devices: the same compiled program
+    b = sweep.run_sweep(CFG, HYPER, {"pretrain_updates": [70.0]}, SEEDS, demos=d,
+                        progress=False)
+    out = {f"a_{k}": v for k, v in a.curves.items()}
+    out.update({f"b_{k}": v for k, v in b.curves.items()})
+    out["batch"] = np.array([a.batch, b.batch, a.num_devices])
+    np.savez(sys.argv[1], **out)
+    """
+)
+
+
+def test_four_forced_cpu_devices_equal_one_device(swept, tmp_path):
+    res, _, _ = swept
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = (
+        env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
+    ).strip()
+    env["JAX_PLATFORMS"] = "cpu"
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(ROOT / "tests"), env.get("PYTHONPATH", "")])
+    cache = jax.config.jax_compilation_cache_dir or str(tmp_path / "cache")
+    path = tmp_path / "four.npz"
+    p = subprocess.run(
+        [sys.executable, "-c", _SUB, str(path), cache],
+        env=env,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert p.returncode == 0, p.stderr[-4000:]
+    z = np.load(path)
+    assert z["batch"].tolist() == [4, 4, 4]
+    for k in ("sim_steps", "train_steps", *KEYS):
+        _close(z[f"a_{k}"], res.curves[k], err_msg=k)
+        _close(z[f"b_{k}"][0], res.curves[k][1], err_msg=f"padded {k}")
+    for k in ("eval_return", "train_return"):
+        _close_eval(z[f"a_{k}"], res.curves[k], err_msg=k)
+        _close_eval(z[f"b_{k}"][0], res.curves[k][1], err_msg=k)
+    assert z["b_eval_return"].shape == (1, SEEDS, 3)

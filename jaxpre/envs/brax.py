@@ -60,7 +60,9 @@ class VecEnv:
 
     @property
     def observation_size(self) -> int:
-        return int(self.env.observation_size)
+        # Brax's own property runs an eager reset op by op (tens of seconds on a CPU);
+        # the abstract evaluation gives the same size without running anything.
+        return int(jax.eval_shape(self.env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
 
     @property
     def action_size(self) -> int:

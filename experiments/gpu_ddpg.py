@@ -91,7 +91,7 @@ def collect(env_name, episodes=10, episode_length=1000):
     )
 
 
-def baseline1m(presets, seeds=2):
+def baseline1m(presets, seeds=1, eval_every=20):
     """1M-step halfcheetah baselines, learning-rate presets x seeds vmapped in one program."""
     import jax.numpy as jnp
     import numpy as np
@@ -110,7 +110,7 @@ def baseline1m(presets, seeds=2):
     for c in range(cfg.num_chunks):
         state, m = chunk(state, hyper, None)
         row = {k: np.asarray(v).tolist() for k, v in jax.device_get(m).items()}
-        if (c + 1) % 8 == 0 or c == cfg.num_chunks - 1:
+        if (c + 1) % eval_every == 0 or c == cfg.num_chunks - 1:
             ek = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(1), c), len(hypers))
             row["eval_return"] = np.asarray(evaluate(state.actor, ek)).tolist()
             print(
@@ -120,6 +120,11 @@ def baseline1m(presets, seeds=2):
             )
         row["wall_s"] = time.time() - t
         rows.append(row)
+        _dump(rows, presets, seeds, cfg)  # after every chunk: a cut run keeps its curve
+    print(f"BASELINE1M {presets}: final eval {rows[-1]['eval_return']}, {time.time() - t:.0f} s")
+
+
+def _dump(rows, presets, seeds, cfg):
     out = Path("results/ddpg_halfcheetah_1m")
     out.mkdir(parents=True, exist_ok=True)
     labels = [f"{p}-s{i}" for p in presets for i in range(seeds)]
@@ -133,7 +138,7 @@ def baseline1m(presets, seeds=2):
             },
             f,
         )
-    print(f"BASELINE1M {labels}: final eval {rows[-1]['eval_return']}, {time.time() - t:.0f} s")
+    print(f"BASELINE1M {presets}: final eval {rows[-1]['eval_return']}, {time.time() - t:.0f} s")
 
 
 if __name__ == "__main__":

@@ -138,7 +138,6 @@ def _dump(rows, presets, seeds, cfg):
             },
             f,
         )
-    print(f"BASELINE1M {presets}: final eval {rows[-1]['eval_return']}, {time.time() - t:.0f} s")
 
 
 if __name__ == "__main__":

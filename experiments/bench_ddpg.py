@@ -27,30 +27,10 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from jaxpre.agents import ddpg
-from jaxpre.demos import Demonstrations
+from jaxpre.demos import random_demonstrations
 from jaxpre.train import device_info, git_revision
-
-
-def fake_demos(env, episodes=4, length=100):
-    rng = np.random.default_rng(0)
-    obs = [
-        rng.normal(size=(length, env.observation_size)).astype(np.float32) for _ in range(episodes)
-    ]
-    act = [
-        rng.uniform(-1, 1, (length, env.action_size)).astype(np.float32) for _ in range(episodes)
-    ]
-    rew = [np.zeros(length, np.float32)] * episodes
-    return Demonstrations.from_episodes(
-        obs,
-        act,
-        rew,
-        env_id=env.name,
-        backend=env.backend,
-        policy_source="benchmark: random segments",
-    )
 
 
 def timed(f, *a):
@@ -71,7 +51,14 @@ def bench_one(env_name: str, num_envs: int, iters: int) -> dict:
     )
     agent0 = ddpg.make_ddpg(cfg)
     env = agent0.env
-    demos = fake_demos(env)
+    demos = random_demonstrations(
+        env.observation_size,
+        env.action_size,
+        episodes=4,
+        length=100,
+        env_id=env.name,
+        backend=env.backend,
+    )
     agent = ddpg.make_ddpg(cfg, demos)
     arrays = ddpg.demo_arrays(demos, cfg)
 

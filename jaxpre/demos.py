@@ -33,8 +33,6 @@ import io
 import json
 import math
 import os
-import subprocess
-import tempfile
 import zipfile
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
@@ -42,6 +40,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from jaxpre.train import atomic_write, git_revision
 
 __all__ = [
     "FORMAT",
@@ -52,6 +52,7 @@ __all__ = [
     "SegmentSampler",
     "collect",
     "collect_host",
+    "random_demonstrations",
     "from_minari",
     "load",
     "make_segment_sampler",
@@ -281,56 +282,37 @@ class Demonstrations:
         """
         self.validate()
         path = os.fspath(path)
-        directory = os.path.dirname(os.path.abspath(path))
-        os.makedirs(directory, exist_ok=True)
         meta = json.dumps(self.metadata, sort_keys=True).encode("utf-8")
         arrays = {k: np.ascontiguousarray(getattr(self, k)) for k in _ARRAY_KEYS}
         arrays["metadata_json"] = np.frombuffer(meta, np.uint8)
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=directory)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                (np.savez_compressed if compress else np.savez)(f, **arrays)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        try:  # make the rename itself durable
-            dfd = os.open(directory, os.O_RDONLY)
-            try:
-                os.fsync(dfd)
-            finally:
-                os.close(dfd)
-        except OSError:
-            pass
+        atomic_write(path, lambda f: (np.savez_compressed if compress else np.savez)(f, **arrays))
         return path
+
+
+def random_demonstrations(
+    obs_size: int,
+    action_size: int,
+    *,
+    episodes: int = 3,
+    length: int = 12,
+    env_id: str = "halfcheetah",
+    backend: str = "mjx",
+    seed: int = 0,
+) -> Demonstrations:
+    """Random, valid continuous-action demonstrations of the given sizes, for tests and
+    benchmarks: Gaussian observations, uniform actions in [-1, 1], zero rewards."""
+    rng = np.random.default_rng(seed)
+    obs = [rng.normal(size=(length, obs_size)).astype(np.float32) for _ in range(episodes)]
+    act = [rng.uniform(-1, 1, (length, action_size)).astype(np.float32) for _ in range(episodes)]
+    rew = [np.zeros(length, np.float32) for _ in range(episodes)]
+    return Demonstrations.from_episodes(
+        obs, act, rew, env_id=env_id, backend=backend, policy_source="random (synthetic)"
+    )
 
 
 # --------------------------------------------------------------------------------------
 # Metadata, validation, load
 # --------------------------------------------------------------------------------------
-
-
-def _git_revision() -> str:
-    here = os.path.dirname(os.path.abspath(__file__))
-    try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5
-        )
-        if rev.returncode != 0:
-            return "unknown"
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=here,
-            capture_output=True,
-            text=True,
-            timeout=5,
-        )
-        return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 def _jsonable_bound(b: Any) -> Any:
@@ -380,7 +362,7 @@ def _make_metadata(
             "all": ret,
         },
         "policy_source": str(policy_source),
-        "git_revision": _git_revision(),
+        "git_revision": git_revision(),
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "extra": dict(extra or {}),
     }

@@ -13,7 +13,7 @@ from pathlib import Path
 import jax
 from flax import serialization
 
-from jaxpre.train import _atomic_write
+from jaxpre.train import atomic_write
 
 POLICY_VERSION = 1
 
@@ -43,8 +43,8 @@ def save_policy(
         "extra": extra or {},
     }
     blob = serialization.to_bytes(jax.device_get(params))
-    _atomic_write(d / "params.msgpack", lambda f: f.write(blob))
-    _atomic_write(d / "policy.json", lambda f: f.write(json.dumps(meta, indent=2).encode()))
+    atomic_write(d / "params.msgpack", lambda f: f.write(blob))
+    atomic_write(d / "policy.json", lambda f: f.write(json.dumps(meta, indent=2).encode()))
     return d
 
 

@@ -38,7 +38,10 @@ MANIFEST = "manifest.json"
 # ---------------------------------------------------------------------- checkpoints
 
 
-def _atomic_write(path: Path, write: Callable[[object], None]) -> None:
+def atomic_write(path: str | os.PathLike, write: Callable[[object], None]) -> None:
+    """Write a file through ``write(f)`` to a temp file beside it, fsync, rename into place,
+    and fsync the folder: a reader sees the old file or the new one, never a torn one."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -51,6 +54,14 @@ def _atomic_write(path: Path, write: Callable[[object], None]) -> None:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+    try:  # make the rename itself durable
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:
+        pass
 
 
 def save_checkpoint(path: str | os.PathLike, state, meta: dict) -> None:
@@ -58,7 +69,7 @@ def save_checkpoint(path: str | os.PathLike, state, meta: dict) -> None:
     leaves = jax.device_get(jax.tree.leaves(state))
     arrays = {f"leaf_{i:05d}": np.asarray(x) for i, x in enumerate(leaves)}
     arrays["meta_json"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-    _atomic_write(Path(path), lambda f: np.savez(f, **arrays))
+    atomic_write(Path(path), lambda f: np.savez(f, **arrays))
 
 
 def load_checkpoint(path: str | os.PathLike, template):
@@ -163,7 +174,7 @@ def make_manifest(**fields) -> dict:
 
 def write_json(path: str | os.PathLike, obj: dict) -> None:
     data = json.dumps(obj, indent=2, sort_keys=True).encode()
-    _atomic_write(Path(path), lambda f: f.write(data))
+    atomic_write(Path(path), lambda f: f.write(data))
 
 
 # ---------------------------------------------------------------------------- CSV log
@@ -190,7 +201,7 @@ def _write_rows(path: Path, rows: list[dict]) -> None:
         w.writerows(rows)
         f.write(s.getvalue().encode())
 
-    _atomic_write(path, write)
+    atomic_write(path, write)
 
 
 # ------------------------------------------------------------------------ the driver

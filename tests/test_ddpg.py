@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from jaxpre.agents import ddpg
-from jaxpre.demos import Demonstrations
+from jaxpre.demos import random_demonstrations
 from jaxpre.envs.brax import make_env
 
 CFG = ddpg.DDPGConfig(
@@ -34,13 +34,7 @@ HYPER = ddpg.DDPGHyper(pretrain_updates=70.0)
 
 
 def synthetic_demos(obs_size=17, act_size=6, episodes=3, length=12, seed=0):
-    rng = np.random.default_rng(seed)
-    obs = [rng.normal(size=(length, obs_size)).astype(np.float32) for _ in range(episodes)]
-    act = [rng.uniform(-1, 1, size=(length, act_size)).astype(np.float32) for _ in range(episodes)]
-    rew = [np.zeros(length, np.float32) for _ in range(episodes)]
-    return Demonstrations.from_episodes(
-        obs, act, rew, env_id="halfcheetah", backend="mjx", policy_source="synthetic"
-    )
+    return random_demonstrations(obs_size, act_size, episodes=episodes, length=length, seed=seed)
 
 
 @pytest.fixture(scope="module")

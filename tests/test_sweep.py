@@ -19,7 +19,7 @@ import pytest
 
 from jaxpre import sweep
 from jaxpre.agents import ddpg
-from jaxpre.demos import Demonstrations
+from jaxpre.demos import random_demonstrations
 
 # 3 chunks of 25 iterations (100 simulation steps, 50 updates each): test_ddpg.py's config,
 # so the single runs share that file's compiled programs through the persistent cache.
@@ -47,13 +47,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def synthetic_demos(obs_size=17, act_size=6, episodes=3, length=12, seed=0):
-    rng = np.random.default_rng(seed)
-    obs = [rng.normal(size=(length, obs_size)).astype(np.float32) for _ in range(episodes)]
-    act = [rng.uniform(-1, 1, size=(length, act_size)).astype(np.float32) for _ in range(episodes)]
-    rew = [np.zeros(length, np.float32) for _ in range(episodes)]
-    return Demonstrations.from_episodes(
-        obs, act, rew, env_id="halfcheetah", backend="mjx", policy_source="synthetic"
-    )
+    return random_demonstrations(obs_size, act_size, episodes=episodes, length=length, seed=seed)
 
 
 @pytest.fixture(scope="module")

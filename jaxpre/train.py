@@ -114,7 +114,9 @@ def git_revision() -> str:
         ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-    return (rev + ("-dirty" if dirty else "")) if rev else "unknown"
+    if len(rev) != 40 or any(c not in "0123456789abcdef" for c in rev):
+        return "unknown"  # not a git checkout (e.g. a copied tree)
+    return rev + ("-dirty" if dirty else "")
 
 
 def package_versions() -> dict:

@@ -425,7 +425,7 @@ class DDPG:
 
 
 def _clip(tree, max_norm):
-    norm = optax.global_norm(tree)
+    norm = optax.tree.norm(tree)
     scale = jnp.minimum(1.0, max_norm / jnp.maximum(norm, 1e-12))
     return jax.tree.map(lambda g: g * scale, tree)
 

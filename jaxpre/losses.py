@@ -136,7 +136,13 @@ def expert_policy_term(x: jax.Array) -> jax.Array:
     return jnp.mean(x)
 
 
-def _combine(x_critic, x_policy, lambda_q, lambda_pi, per_segment, literal_sign) -> ExpertLoss:
+def _fused(q_a, v_critic, v_policy, mask, gamma, lambda_q, lambda_pi, per_segment, literal_sign):
+    """Both terms from per-step values ``[B, L]``: the hinge on X built from ``v_critic``
+    (policy stopped by the caller), the policy term on X built from ``v_policy`` (critic
+    stopped by the caller) with the expert's Q held fixed."""
+    x_fn = jax.vmap(expert_advantage_sum, in_axes=(0, 0, 0, None))
+    x_critic = x_fn(q_a, v_critic, mask, gamma)
+    x_policy = x_fn(jax.lax.stop_gradient(q_a), v_policy, mask, gamma)
     hinge = expert_critic_hinge(x_critic, per_segment=per_segment, literal_sign=literal_sign)
     policy = expert_policy_term(x_policy)
     loss = lambda_q * hinge + lambda_pi * policy
@@ -181,10 +187,9 @@ def ddpg_expert_loss(
     q_expert = critic_fn(critic_params, obs, action)
     v_critic = critic_fn(critic_params, obs, jax.lax.stop_gradient(pi_a))
     v_policy = critic_fn(jax.lax.stop_gradient(critic_params), obs, pi_a)
-    x_fn = jax.vmap(expert_advantage_sum, in_axes=(0, 0, 0, None))
-    x_critic = x_fn(q_expert, v_critic, mask, gamma)
-    x_policy = x_fn(jax.lax.stop_gradient(q_expert), v_policy, mask, gamma)
-    return _combine(x_critic, x_policy, lambda_q, lambda_pi, per_segment, literal_sign)
+    return _fused(
+        q_expert, v_critic, v_policy, mask, gamma, lambda_q, lambda_pi, per_segment, literal_sign
+    )
 
 
 def discrete_expert_loss(
@@ -218,10 +223,9 @@ def discrete_expert_loss(
     q_a = jnp.take_along_axis(q_values, action[..., None], axis=-1)[..., 0]
     v_critic = jnp.sum(jax.lax.stop_gradient(pi) * q_values, axis=-1)
     v_policy = jnp.sum(pi * jax.lax.stop_gradient(q_values), axis=-1)
-    x_fn = jax.vmap(expert_advantage_sum, in_axes=(0, 0, 0, None))
-    x_critic = x_fn(q_a, v_critic, mask, gamma)
-    x_policy = x_fn(jax.lax.stop_gradient(q_a), v_policy, mask, gamma)
-    return _combine(x_critic, x_policy, lambda_q, lambda_pi, per_segment, literal_sign)
+    return _fused(
+        q_a, v_critic, v_policy, mask, gamma, lambda_q, lambda_pi, per_segment, literal_sign
+    )
 
 
 # -------------------------------------------------------------------------- DDPG

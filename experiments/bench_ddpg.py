@@ -26,7 +26,6 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 
 from jaxpre.agents import ddpg
 from jaxpre.demos import random_demonstrations
@@ -142,5 +141,4 @@ def main():
 
 
 if __name__ == "__main__":
-    _ = jnp
     main()

@@ -16,13 +16,12 @@ import dataclasses
 import sys
 import typing
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Literal
 
 import tyro
 
 
-def apply_overrides(obj, sets: typing.Sequence[str], *, what: str):
+def apply_overrides(obj, sets: typing.Sequence[str]):
     """Return ``obj`` (a dataclass) with ``KEY=VALUE`` overrides, cast to each field's type."""
     fields = {f.name: f for f in dataclasses.fields(obj)}
     changes = {}
@@ -103,8 +102,8 @@ def ddpg_from_args(a: TrainDDPG):
     if a.preset == "quickstart":
         hyper = hyper.replace(pretrain_updates=2_000.0)
     _check_sets(a.set, config, hyper)
-    config = apply_overrides(config, a.set, what="config")
-    hyper = apply_overrides(hyper, a.set, what="hyper")
+    config = apply_overrides(config, a.set)
+    hyper = apply_overrides(hyper, a.set)
     if a.total_sim_steps is not None:
         config = dataclasses.replace(config, total_sim_steps=a.total_sim_steps)
     if a.pretrain_updates is not None:
@@ -322,5 +321,3 @@ def main(argv: typing.Sequence[str] | None = None) -> None:
 
 if __name__ == "__main__":
     main()
-
-__all__ = ["main", "Path"]

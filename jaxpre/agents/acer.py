@@ -873,8 +873,8 @@ def acer_from_args(a: TrainACERArgs) -> tuple[ACERConfig, ACERHyper]:
         raise SystemExit(f"--preset must be 'paper' or 'quickstart', got {a.preset!r}")
     config, hyper = preset(a.game, **(QUICKSTART if a.preset == "quickstart" else {}))
     _check_sets(a.set, config, hyper)
-    config = apply_overrides(config, a.set, what="config")
-    hyper = apply_overrides(hyper, a.set, what="hyper")
+    config = apply_overrides(config, a.set)
+    hyper = apply_overrides(hyper, a.set)
     if a.total_frames is not None:
         config = dataclasses.replace(config, total_frames=a.total_frames)
     if a.host_env:

@@ -146,6 +146,25 @@ def test_xla_rollout_equals_host_rollout():
     del xenv
 
 
+def test_fused_chunk_equals_host_iterations(demos):
+    """Whole iterations in one jitted scan (the GPU default) == the host-driven loop."""
+    cfg = dataclasses.replace(TINY, fused_env=True)
+    # 6 iterations in chunks of 3 cross the end of pretraining (6 updates). Float32 sums in
+    # another order drift apart slowly through RMSProp (~1e-3 after 22 updates), so the run
+    # is kept short enough for a tight tolerance.
+    kw = dict(seed=3, demos=demos, num_iterations=6, iterations_per_chunk=3, progress=False)
+    c_host, h_host = acer.train_acer(dataclasses.replace(cfg, fused_updates=False), HYPER, **kw)
+    c_fused, h_fused = acer.train_acer(dataclasses.replace(cfg, fused_updates=True), HYPER, **kw)
+    assert int(c_fused.state.step) == int(c_host.state.step) > 6  # same Poisson draws
+    assert h_host[0]["pretraining"] > 0.0 and h_host[-1]["pretraining"] == 0.0
+    for a, b in zip(jax.tree.leaves(c_host), jax.tree.leaves(c_fused), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
+    for r1, r2 in zip(h_host, h_fused, strict=True):
+        assert r1["episodes"] == r2["episodes"] and r1["updates"] == r2["updates"]
+        for k in ("loss", "value_loss", "entropy", "expert_loss", "q_ret", "episode_return"):
+            np.testing.assert_allclose(r1.get(k, 0.0), r2.get(k, 0.0), rtol=1e-4, atol=1e-5)
+
+
 # ------------------------------------------------------------------ reference update
 
 

@@ -86,6 +86,11 @@ class ACERConfig:
     # act through ALE's .xla() in a jitted scan (measured a little faster than the host loop
     # on CPU); falls back to the host loop where the ALE has no FFI target for the backend
     fused_env: bool = True
+    # run whole iterations (acting, replay, on-policy and replay updates) as one jitted scan
+    # of a chunk's iterations: no host round trip per update. None = wherever acting is
+    # fused and the backend is not XLA:CPU, whose conv gradients inside loops are ~30x
+    # slower (see make_fns); True/False force it.
+    fused_updates: bool | None = None
 
     def __post_init__(self):
         atari.rom_name(self.game)
@@ -202,7 +207,7 @@ def init(config: ACERConfig, num_actions: int, key) -> ACERState:
     opt_state = make_optimizer(config).init(params)
     return ACERState(
         params=params,
-        avg_params=params,
+        avg_params=jax.tree.map(jnp.copy, params),  # own buffers (the fused chunk donates)
         opt_state=opt_state,
         step=jnp.zeros((), jnp.int32),
         key=k_state,
@@ -450,6 +455,18 @@ def make_fns(
     """
     net = make_network(config, num_actions)
     t = config.rollout_len
+    ratio = float(config.replay_ratio)
+    return ACERFns(
+        act=jax.jit(lambda p, o, k, i: act(net, p, o, jax.random.fold_in(k, i))),
+        update=jax.jit(_make_update(config, net, sample_demos)),
+        add=jax.jit(functools.partial(_add_rollout, t), donate_argnums=(0,)),
+        sample=jax.jit(lambda r, k: acer_replay.sample(r, k, t)[0]),
+        num_replay=jax.jit(lambda k: jax.random.poisson(k, ratio)),
+    )
+
+
+def _make_update(config: ACERConfig, net: AtariCNN, sample_demos: DemoSampler | None):
+    """``update(state, batch, demo_arrays, hyper) -> (state, metrics dict)``, unjitted."""
 
     def update(state, batch, demo_arrays, hyper):
         key, k_d = jax.random.split(state.key)
@@ -460,26 +477,26 @@ def make_fns(
         state, m = update_step(config, net, state, batch, demo, hyper)
         return state, m._asdict()
 
-    def add(replay, rollout: Rollout):
-        return acer_replay.add(
-            replay,
-            rollout.obs[:, :t, -1],
-            rollout.first[:, :t],
-            rollout.action,
-            rollout.reward,
-            rollout.discount,
-            rollout.valid > 0,
-            rollout.mu,
-        )
+    return update
 
-    ratio = float(config.replay_ratio)
-    return ACERFns(
-        act=jax.jit(lambda p, o, k, i: act(net, p, o, jax.random.fold_in(k, i))),
-        update=jax.jit(update),
-        add=jax.jit(add, donate_argnums=(0,)),
-        sample=jax.jit(lambda r, k: acer_replay.sample(r, k, t)[0]),
-        num_replay=jax.jit(lambda k: jax.random.poisson(k, ratio)),
+
+def _add_rollout(t: int, replay: ReplayState, rollout: Rollout) -> ReplayState:
+    return acer_replay.add(
+        replay,
+        rollout.obs[:, :t, -1],
+        rollout.first[:, :t],
+        rollout.action,
+        rollout.reward,
+        rollout.discount,
+        rollout.valid > 0,
+        rollout.mu,
     )
+
+
+def _replay_ready(config: ACERConfig, replay: ReplayState):
+    """Whether replay updates may run (a sequence can be sampled, replay_start reached)."""
+    ok = acer_replay.can_sample(replay, config.rollout_len) & (replay.count >= config.replay_start)
+    return ok & (config.replay_ratio > 0)
 
 
 def iteration(
@@ -498,13 +515,7 @@ def iteration(
     replay = fns.add(replay, rollout)
     state, m = fns.update(state, rollout.batch(), demo_arrays, hyper)
     ms = [m]
-    count = int(replay.count)
-    lo = max(0, count - config.replay_frames_per_env + acer_replay.STACK - 1)
-    if (
-        config.replay_ratio > 0
-        and count - 1 - config.rollout_len >= lo
-        and (count >= config.replay_start)
-    ):
+    if bool(_replay_ready(config, replay)):
         n = int(fns.num_replay(jax.random.fold_in(state.key, 1)))
         for i in range(n):
             batch = fns.sample(replay, jax.random.fold_in(state.key, 2 + i))
@@ -601,6 +612,70 @@ def make_fused_rollout(config: ACERConfig, num_actions: int, step_fn):
     return jax.jit(lambda p, env, k, t0: _fused_rollout(config, net, step_fn, p, env, k, t0))
 
 
+class FusedChunk(NamedTuple):
+    """Output of a fused chunk: metrics are [K] per-iteration means over the iteration's
+    updates (plus ``updates`` [K]); ``episodes`` holds [K, T, E] ``done``, ``ret``,
+    ``length`` as in :func:`make_fused_rollout`."""
+
+    state: ACERState
+    replay: ReplayState
+    env: EnvCarry
+    metrics: dict
+    episodes: dict
+
+
+def make_fused_chunk(
+    config: ACERConfig, num_actions: int, step_fn, sample_demos: DemoSampler | None = None
+):
+    """``chunk(state, replay, env, demo_arrays, hyper, key, its) -> FusedChunk``: the
+    iterations ``its`` (int32 [K]) of ACER as one jitted ``scan``, acting included.
+
+    Each iteration is exactly :func:`iteration` on a :func:`make_fused_rollout` rollout (same
+    keys, same updates, same order); only the number of replay updates, a Poisson draw, is a
+    ``fori_loop`` with a traced bound instead of a host loop, so the host waits once per
+    chunk, not once per update. ``state`` and ``replay`` are donated.
+    """
+    net = make_network(config, num_actions)
+    update = _make_update(config, net, sample_demos)
+    t = config.rollout_len
+    ratio = float(config.replay_ratio)
+
+    def chunk(state, replay, env, demo_arrays, hyper, key, its):
+        def one(carry, it):
+            state, replay, env = carry
+            env, rollout, eps = _fused_rollout(config, net, step_fn, state.params, env, key, it * t)
+            replay = _add_rollout(t, replay, rollout)
+            state, m = update(state, rollout.batch(), demo_arrays, hyper)
+            n = jnp.where(
+                _replay_ready(config, replay),
+                jax.random.poisson(jax.random.fold_in(state.key, 1), ratio),
+                0,
+            )
+
+            def replay_update(i, c):
+                state, total = c
+                batch = acer_replay.sample(replay, jax.random.fold_in(state.key, 2 + i), t)[0]
+                state, m = update(state, batch, demo_arrays, hyper)
+                return state, jax.tree.map(jnp.add, total, m)
+
+            state, total = jax.lax.fori_loop(0, n, replay_update, (state, m))
+            mean = {k: v / (n + 1).astype(v.dtype) for k, v in total.items()}
+            return (state, replay, env), ({**mean, "updates": n + 1}, eps)
+
+        (state, replay, env), (metrics, eps) = jax.lax.scan(one, (state, replay, env), its)
+        return FusedChunk(state, replay, env, metrics, eps)
+
+    return jax.jit(chunk, donate_argnums=(0, 1))
+
+
+def _use_fused_updates(config: ACERConfig) -> bool:
+    if not config.fused_env:
+        return False
+    if config.fused_updates is None:
+        return jax.default_backend() != "cpu"
+    return config.fused_updates
+
+
 # --------------------------------------------------------------------------------------
 # Host driver
 # --------------------------------------------------------------------------------------
@@ -665,6 +740,7 @@ def train_acer(
     resume: bool = True,
     progress: bool = True,
     progress_fn: Callable[[int, dict], None] | None = None,
+    max_wall_s: float | None = None,
 ):
     """Trains ACER on ``config.game`` through ``jaxpre.train.run_training``.
 
@@ -700,6 +776,8 @@ def train_acer(
     t = config.rollout_len
     if config.fused_env and not xla_env_available():
         config = dataclasses.replace(config, fused_env=False)
+    fused_updates = _use_fused_updates(config)
+    sample_fn = sampler.apply if sampler is not None else None
     live: dict[str, Any] = {}
 
     def start_env(it: int):
@@ -707,6 +785,8 @@ def train_acer(
         if config.fused_env:
             env, ec, step_fn = init_env_carry(config, env_seed)
             live.update(env=env, carry=ec, rollout=make_fused_rollout(config, num_actions, step_fn))
+            if fused_updates:
+                live["chunk"] = make_fused_chunk(config, num_actions, step_fn, sample_fn)
         else:
             live.update(env=atari.HostAtari(config.env_spec, seed=env_seed))
 
@@ -719,6 +799,17 @@ def train_acer(
                 replay = acer_replay.mark_last_invalid(replay)
         ms, returns, lengths = [], [], []
         its = range(it0, min(it0 + per_chunk, n_iter))
+        if fused_updates:
+            out = live["chunk"](
+                state, replay, live["carry"], demo_arrays, h, k_act, jnp.arange(its.start, its.stop)
+            )
+            state, replay, live["carry"] = out.state, out.replay, out.env
+            metrics = jax.device_get(out.metrics)
+            ms = [{k: v[i] for k, v in metrics.items()} for i in range(len(its))]
+            done = np.asarray(out.episodes["done"])
+            returns += np.asarray(out.episodes["ret"])[done].tolist()
+            lengths += np.asarray(out.episodes["length"])[done].tolist()
+            its = range(0)  # done: skip the per-iteration loop below
         for it in its:
             if config.fused_env:
                 ec, rollout, eps = live["rollout"](state.params, live["carry"], k_act, it * t)
@@ -733,7 +824,7 @@ def train_acer(
                 lengths += ln
             state, replay, m = iteration(fns, config, state, replay, rollout, demo_arrays, h)
             ms.append(m)
-        n_done = its.stop
+        n_done = min(it0 + per_chunk, n_iter)
         row = {k: float(np.mean([m[k] for m in ms])) for k in ms[0] if k != "updates"}
         row.update(
             updates=int(state.step),
@@ -768,6 +859,7 @@ def train_acer(
             steps_key="frames",
             return_key="episode_return",
             progress_fn=progress_fn,
+            max_wall_s=max_wall_s,
         )
     finally:
         if "env" in live:
@@ -862,6 +954,9 @@ class TrainACERArgs:
     """Chunks between checkpoints (a checkpoint holds the whole replay)."""
     save_policy: str | None = None
     """Also save the final network here (a policy folder, for `jaxpre demos atari`)."""
+    max_minutes: float | None = None
+    """Stop (checkpoint, save the policy) after the first chunk that ends this many minutes
+    in; rerun the same command to resume."""
     set: tuple[str, ...] = ()
     """Overrides KEY=VALUE of ACERConfig / ACERHyper fields, e.g. --set num_envs=8 lr=1e-4."""
 
@@ -910,6 +1005,7 @@ def cli_main(argv):
         iterations_per_chunk=a.iterations_per_chunk,
         checkpoint_every=a.checkpoint_every,
         resume=a.resume,
+        max_wall_s=None if a.max_minutes is None else 60.0 * a.max_minutes,
     )
     if a.save_policy:
         last = next((r["episode_return"] for r in reversed(rows) if r.get("episode_return")), None)
@@ -938,6 +1034,8 @@ class DemosAtariArgs:
     """Random seed (env and action sampling)."""
     out: str | None = None
     """Output .npz (default data/demos/GAME.npz)."""
+    compress: bool = True
+    """Write a compressed .npz (Atari frames shrink about tenfold; loading is slower)."""
 
 
 def demos_cli_main(argv):
@@ -961,38 +1059,49 @@ def demos_cli_main(argv):
     )
     env.close()
     out = a.out or f"data/demos/{config.game}.npz"
-    d.save(out)
+    d.save(out, compress=a.compress)
     r = d.returns
     print(f"{d.num_episodes} episodes, {d.num_steps} steps, return {r.mean():.1f} -> {out}")
 
 
-def bench(num_envs: int = 4, iterations: int = 10, xla_env: bool = True, seed: int = 0):
-    """Env steps/s of acting alone and of whole ACER iterations (paper network, 20-step
-    rollouts, replay ratio 4), after one warm-up iteration. Returns a dict."""
-    config = ACERConfig(num_envs=num_envs, replay_frames_per_env=500, fused_env=xla_env)
+BENCH_MODES = {
+    "fused": dict(fused_env=True, fused_updates=True),  # one program per chunk
+    "xla-act": dict(fused_env=True, fused_updates=False),  # jitted acting, host updates
+    "host": dict(fused_env=False, fused_updates=False),  # host env loop, host updates
+}
+
+
+def bench(num_envs: int = 4, iterations: int = 10, mode: str = "fused", seed: int = 0):
+    """Env steps/s of whole ACER iterations (paper network, 20-step rollouts, replay ratio
+    4) in one of :data:`BENCH_MODES`: a first chunk of ``iterations`` (compile and warm-up),
+    then a timed chunk of ``iterations``. Returns a dict."""
+    if mode not in BENCH_MODES:
+        raise ValueError(f"mode must be one of {sorted(BENCH_MODES)}, got {mode!r}")
+    config = ACERConfig(num_envs=num_envs, replay_frames_per_env=500, **BENCH_MODES[mode])
     carry, rows = train_acer(
-        config, ACERHyper(), seed, num_iterations=1 + iterations, iterations_per_chunk=1,
-        progress=False,
+        config, ACERHyper(), seed, num_iterations=2 * iterations,
+        iterations_per_chunk=iterations, progress=False,
     )  # fmt: skip
-    wall = sum(r["wall_s"] for r in rows[1:])
     steps = iterations * config.rollout_len * num_envs
     return {
         "num_envs": num_envs,
-        "xla_env": xla_env,
-        "env_steps_per_s": steps / wall,
-        "updates_per_iteration": (rows[-1]["updates"] - rows[0]["updates"]) / iterations,
+        "mode": mode,
+        "env_steps_per_s": steps / rows[1]["wall_s"],
+        "updates_per_s": (rows[1]["updates"] - rows[0]["updates"]) / rows[1]["wall_s"],
+        "updates_per_iteration": (rows[1]["updates"] - rows[0]["updates"]) / iterations,
+        "first_chunk_s": rows[0]["wall_s"],
         "device": jax.devices()[0].device_kind,
     }
 
 
 def bench_cli_main(argv):
-    """``jaxpre bench acer [--num-envs N] [--iterations K] [--host-env]``."""
+    """``jaxpre bench acer [--num-envs N] [--iterations K] [--mode fused|xla-act|host]``."""
     import argparse
     import json
 
     p = argparse.ArgumentParser(prog="jaxpre bench acer")
     p.add_argument("--num-envs", type=int, default=4)
     p.add_argument("--iterations", type=int, default=10)
-    p.add_argument("--host-env", action="store_true", help="host loop instead of ALE .xla()")
+    p.add_argument("--mode", default="fused", choices=sorted(BENCH_MODES))
     a = p.parse_args(list(argv))
-    print(json.dumps(bench(a.num_envs, a.iterations, not a.host_env)))
+    print(json.dumps(bench(a.num_envs, a.iterations, a.mode)))

@@ -1,12 +1,15 @@
 """GPU jobs for the DDPG half: experts, demonstrations and the 1M-step baseline.
 
-    python experiments/gpu_ddpg.py experts [ENV ...]     # data/experts/ENV, results/experts/
+    python experiments/gpu_ddpg.py experts [ENV ...] [--no-eval]   # data/experts/ENV
     python experiments/gpu_ddpg.py demos ENV [EPISODES] [EPISODE_LENGTH]
     python experiments/gpu_ddpg.py baseline1m [LR_PRESET ...]
 
 Each job writes its logs and manifests under results/ and prints one summary line per run.
 `make demos ENV=...` calls the first two; the wide-batch settings are the 'gpu-wide' preset
 below (1024 envs, 512 updates per step: the paper's ratio of two simulation steps per update).
+``--no-eval`` skips the expert's evaluation episodes: MJX hopper and walker2d take about
+130 ms per batched step on a GPU whatever the batch, so one 1000-step evaluation costs two
+minutes; the demonstrations' returns then measure the expert.
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ def _keep(run_dir: str, dest: str):
             shutil.copy(Path(run_dir) / f, d / f)
 
 
-def experts(envs):
+def experts(envs, evaluate=True):
     for env in envs or ("halfcheetah", "hopper", "walker2d"):
         cfg = dataclasses.replace(WIDE, env=env, total_sim_steps=EXPERT_STEPS)
         hyper = ddpg.PRESETS["tuned"]
@@ -49,7 +52,7 @@ def experts(envs):
             hyper,
             seed=0,
             run_dir=f"runs/expert-{env}",
-            eval_every=4,
+            eval_every=4 if evaluate else 0,
             checkpoint_every=10**6,
             progress=False,
         )
@@ -144,7 +147,7 @@ if __name__ == "__main__":
     job, args = sys.argv[1], sys.argv[2:]
     print(json.dumps({"device": str(jax.devices()[0].device_kind), "job": job, "args": args}))
     if job == "experts":
-        experts(args)
+        experts([a for a in args if a != "--no-eval"], evaluate="--no-eval" not in args)
     elif job == "demos":
         collect(args[0], *(int(a) for a in args[1:]))
     elif job == "baseline1m":

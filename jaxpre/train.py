@@ -4,7 +4,7 @@ An agent supplies a pure, jitted ``chunk_fn(state) -> (state, metrics)`` that ad
 training by one chunk (a ``lax.scan`` of iterations) and, optionally, an
 ``eval_fn(state, chunk_index) -> dict``. ``run_training`` then does, between chunks:
 
-* the evaluation, every ``eval_every`` chunks and at the end;
+* the evaluation, every ``eval_every`` chunks and at the end (never if ``eval_every <= 0``);
 * a progress bar with simulation steps, the last return and steps/s;
 * one CSV row per chunk;
 * an atomic checkpoint of the whole state (replay included), so that a killed run
@@ -233,12 +233,17 @@ def run_training(
     steps_key: str = "sim_steps",
     return_key: str = "eval_return",
     progress_fn: Callable[[int, dict], None] | None = None,
+    max_wall_s: float | None = None,
 ):
     """Run ``num_chunks`` chunks of ``chunk_fn`` from ``state``; returns ``(state, rows)``.
 
     ``rows`` holds one dict of host scalars per chunk, the same rows as ``log.csv``. With a
     ``run_dir`` that holds a checkpoint and ``resume=True``, the run continues from it; the
     CSV is cut back to the checkpoint's chunk first, so no row is written twice.
+
+    ``max_wall_s``: stop after the first chunk that ends this many seconds after the start,
+    treating it as the last one (evaluation and checkpoint); a later call with the same
+    ``run_dir`` resumes from there.
     """
     if num_chunks < 1:
         raise ValueError(f"num_chunks must be >= 1, got {num_chunks}")
@@ -263,14 +268,15 @@ def run_training(
         from tqdm.auto import tqdm
 
         bar = tqdm(total=num_chunks, initial=start, desc=desc, unit="chunk", dynamic_ncols=True)
-    t_last = time.perf_counter()
+    t_last = t_start = time.perf_counter()
     steps_last = None
     try:
         for c in range(start, num_chunks):
             state, metrics = chunk_fn(state)
             row = {"chunk": c, **_scalars(metrics)}
-            last = c == num_chunks - 1
-            if eval_fn is not None and ((c + 1) % eval_every == 0 or last):
+            out_of_time = max_wall_s is not None and time.perf_counter() - t_start >= max_wall_s
+            last = c == num_chunks - 1 or out_of_time
+            if eval_fn is not None and eval_every > 0 and ((c + 1) % eval_every == 0 or last):
                 row.update(_scalars(eval_fn(state, c)))
             now = time.perf_counter()
             steps = row.get(steps_key)
@@ -296,6 +302,10 @@ def run_training(
                     post["steps/s"] = f"{row['steps_per_s']:,.0f}"
                 bar.set_postfix(post)
                 bar.update(1)
+            if out_of_time:
+                if c < num_chunks - 1:
+                    print(f"stopped after chunk {c + 1} of {num_chunks}: max_wall_s reached")
+                break
     finally:
         if bar is not None:
             bar.close()

@@ -1,0 +1,43 @@
+"""The shared host driver: wall-clock stop, checkpoint and resume on a toy chunk."""
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxpre.train import run_training
+
+
+def _chunk(state):
+    new = {"x": state["x"] + 1.0}
+    return new, {"sim_steps": new["x"] * 10, "x": new["x"]}
+
+
+def test_max_wall_s_stops_checkpoints_and_resumes(tmp_path):
+    s0 = {"x": jnp.zeros(())}
+    evals = []
+    # max_wall_s=0: the first chunk is already over the limit -> treated as the last one
+    s1, rows1 = run_training(
+        state=s0, chunk_fn=_chunk, num_chunks=5, run_dir=tmp_path, progress=False,
+        eval_fn=lambda s, c: evals.append(c) or {"eval_return": float(s["x"])},
+        checkpoint_every=100, max_wall_s=0.0,
+    )  # fmt: skip
+    assert len(rows1) == 1 and float(s1["x"]) == 1.0
+    assert evals == [0] and rows1[0]["eval_return"] == 1.0  # evaluated as the last chunk
+    assert (tmp_path / "checkpoint.npz").exists()  # saved despite checkpoint_every=100
+    # the same call without the limit resumes from chunk 1 and finishes
+    s2, rows2 = run_training(
+        state=s0, chunk_fn=_chunk, num_chunks=5, run_dir=tmp_path, progress=False
+    )
+    assert [r["chunk"] for r in rows2] == [0, 1, 2, 3, 4]
+    np.testing.assert_allclose([r["x"] for r in rows2], [1, 2, 3, 4, 5])
+    # no limit: all chunks run
+    _, rows3 = run_training(state=s0, chunk_fn=_chunk, num_chunks=3, progress=False)
+    assert len(rows3) == 3
+
+
+def test_eval_every_zero_never_evaluates():
+    calls = []
+    run_training(
+        state={"x": jnp.zeros(())}, chunk_fn=_chunk, num_chunks=3, progress=False,
+        eval_fn=lambda s, c: calls.append(c) or {}, eval_every=0,
+    )  # fmt: skip
+    assert calls == []

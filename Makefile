@@ -71,7 +71,7 @@ bench-sweep: $(STAMP)
 	$(BIN)/python experiments/bench_sweep.py
 
 bench-acer: $(STAMP)
-	$(BIN)/python experiments/bench_acer.py --num-envs 16 --iterations 20
+	$(BIN)/python experiments/bench_acer.py --num-envs 16,32 --iterations 20
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -41,3 +41,28 @@ def test_eval_every_zero_never_evaluates():
         eval_fn=lambda s, c: calls.append(c) or {}, eval_every=0,
     )  # fmt: skip
     assert calls == []
+
+
+def test_atomic_write_keeps_old_file_on_failure_and_usual_mode(tmp_path):
+    import os
+
+    import pytest
+
+    from jaxpre.train import atomic_write
+
+    p = tmp_path / "f.bin"
+    old = os.umask(0o022)
+    try:
+        atomic_write(p, lambda f: f.write(b"one"))
+    finally:
+        os.umask(old)
+    assert p.read_bytes() == b"one" and (p.stat().st_mode & 0o777) == 0o644
+
+    def boom(f):
+        f.write(b"partial")
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError, match="disk full"):
+        atomic_write(p, boom)
+    assert p.read_bytes() == b"one"  # the old file survives a failed write
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["f.bin"]  # no temp file left

@@ -167,3 +167,31 @@ def test_env_keeps_truncation_apart_and_returns_pre_reset_obs():
     np.testing.assert_array_equal(np.asarray(state.steps), [0, 0])
     with pytest.raises(ValueError, match="action must have shape"):
         env.step(state, jnp.zeros((3, env.action_size)))
+
+
+@pytest.mark.parametrize("name", ["hopper", "walker2d", "halfcheetah"])
+def test_env_state_keeps_its_types_across_steps(name):
+    """reset and step give the same avals (weak types included), so a state handed from one
+    jitted call to the next never recompiles it (Brax's hopper/walker2d step returns weakly
+    typed metrics; before the fix each second call recompiled for ~10 s on a CPU)."""
+    env = make_env(name, num_envs=2)
+    s0 = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    s1, _ = jax.eval_shape(env.step, s0, jnp.zeros((2, env.action_size)))
+    assert jax.tree.structure(s0) == jax.tree.structure(s1)
+    for a, b in zip(jax.tree.leaves(s0), jax.tree.leaves(s1), strict=True):
+        assert (a.shape, a.dtype, a.weak_type) == (b.shape, b.dtype, b.weak_type)
+
+
+def test_hopper_terminates_and_resets_through_the_same_compiled_step():
+    env = make_env("hopper", num_envs=4, episode_length=1000)
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    step = jax.jit(env.step)
+    key = jax.random.PRNGKey(1)
+    terminated = 0.0
+    for i in range(150):  # random torques topple the hopper well within 150 steps
+        a = jax.random.uniform(jax.random.fold_in(key, i), (4, env.action_size), minval=-1.0)
+        state, out = step(state, a)
+        terminated += float(out.terminated.sum())
+        assert float(out.truncated.sum()) == 0.0
+    assert terminated >= 1
+    assert step._cache_size() == 1  # one compile for all 150 steps

@@ -48,6 +48,13 @@ class EnvState:
         return self.brax.obs
 
 
+def _strong(tree):
+    """Drops weak types: Brax's hopper and walker2d return some weakly typed metrics from
+    ``step`` where ``reset`` gave strong ones, so a state passed from one jitted call to the
+    next would retrace and recompile it once (seconds on a CPU, tens on a GPU)."""
+    return jax.tree.map(lambda x: jnp.asarray(x, x.dtype), tree)
+
+
 @dataclasses.dataclass(frozen=True)
 class VecEnv:
     """A batch of ``num_envs`` copies of one Brax env, stepped together under jit/vmap."""
@@ -73,7 +80,7 @@ class VecEnv:
 
     def reset(self, key: jax.Array) -> EnvState:
         keys = jax.random.split(key, self.num_envs)
-        s = jax.vmap(self.env.reset)(keys)
+        s = _strong(jax.vmap(self.env.reset)(keys))
         return EnvState(
             brax=s,
             first_pipeline_state=s.pipeline_state,
@@ -86,7 +93,7 @@ class VecEnv:
             raise ValueError(
                 f"action must have shape {(self.num_envs, self.action_size)}, got {action.shape}"
             )
-        s = jax.vmap(self.env.step)(state.brax, action)
+        s = _strong(jax.vmap(self.env.step)(state.brax, action))
         steps = state.steps + 1
         terminated = s.done.astype(jnp.float32)
         truncated = jnp.where(steps >= self.episode_length, 1.0 - terminated, 0.0)

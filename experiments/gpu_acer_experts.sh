@@ -4,8 +4,9 @@
 #   2. in the background: an ACER baseline on Breakout (16 envs, the paper's settings) for the
 #      minutes left (--max-minutes), its saved policy and a few demonstration episodes from
 #      it (`make demos-atari`'s two steps);
-#   3. meanwhile in the foreground: DDPG experts and demonstrations for hopper and walker2d
-#      (`make demos`'s two steps; GPU-bound, while ACER is emulator-bound).
+#   3. meanwhile, only for the tasks named in $EXPERTS (e.g. EXPERTS="hopper walker2d"): DDPG
+#      experts and demonstrations (`make demos`'s two steps; GPU-bound, while ACER is
+#      emulator-bound). Without $EXPERTS the ACER run has the machine to itself.
 # Results: $OUT/acer-bench.json, $OUT/breakout-demos.npz and $OUT/pack.tgz (the rest).
 # Usage: OUT=/some/dir bash experiments/gpu_acer_experts.sh [TOTAL_SECONDS]
 set -u
@@ -29,7 +30,7 @@ train_s=$(( $(left) - 75 ))
 minutes=$(python3 -c "print(round(($train_s - 45) / 60, 2))")
 echo "ACER training for about $minutes minutes (killed at $train_s s)"
 (
-  export XLA_PYTHON_CLIENT_MEM_FRACTION=0.25
+  [[ -n "${EXPERTS:-}" ]] && export XLA_PYTHON_CLIENT_MEM_FRACTION=0.25
   timeout "$train_s" python3 -m jaxpre.cli train acer --game breakout --pretrain-updates 0 \
     --max-minutes "$minutes" --run-dir /tmp/acer-breakout --save-policy "$A/breakout-expert" \
     --iterations-per-chunk 50 --checkpoint-every 1000 --no-resume
@@ -40,9 +41,9 @@ echo "ACER training for about $minutes minutes (killed at $train_s s)"
 ) > "$A/acer-train.log" 2>&1 &
 acer_pid=$!
 
-echo "=== DDPG experts and demos: hopper, walker2d (foreground)"
+echo "=== DDPG experts and demos: ${EXPERTS:-none}"
 export XLA_PYTHON_CLIENT_MEM_FRACTION=0.6
-for env in hopper walker2d; do
+for env in ${EXPERTS:-}; do
   (( $(left) < 60 )) && { echo "SKIP $env: no time left"; continue; }
   timeout $(( $(left) - 40 )) python3 experiments/gpu_ddpg.py experts "$env" --no-eval 2>&1 | filt
   (( $(left) < 30 )) && { echo "SKIP $env demos: no time left"; continue; }

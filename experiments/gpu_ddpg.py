@@ -7,9 +7,8 @@
 Each job writes its logs and manifests under results/ and prints one summary line per run.
 `make demos ENV=...` calls the first two; the wide-batch settings are the 'gpu-wide' preset
 below (1024 envs, 512 updates per step: the paper's ratio of two simulation steps per update).
-``--no-eval`` skips the expert's evaluation episodes: MJX hopper and walker2d take about
-130 ms per batched step on a GPU whatever the batch, so one 1000-step evaluation costs two
-minutes; the demonstrations' returns then measure the expert.
+``--no-eval`` skips the expert's evaluation episodes, to save device time; the
+demonstrations' returns then measure the expert.
 """
 
 from __future__ import annotations

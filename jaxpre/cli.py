@@ -164,6 +164,10 @@ class DemosExpert:
     """Random seed."""
     out: str | None = None
     """Policy folder to write (default data/experts/ENV)."""
+    run_dir: str | None = None
+    """Training logs and checkpoint (default runs/expert-ENV)."""
+    resume: bool = True
+    """Continue from run_dir's checkpoint if there is one (same settings only)."""
     set: tuple[str, ...] = ()
     """Overrides KEY=VALUE of DDPGConfig / DDPGHyper fields."""
 
@@ -187,7 +191,8 @@ def demos_expert_main(argv):
         config,
         hyper,
         seed=a.seed,
-        run_dir=f"runs/expert-{a.env}",
+        run_dir=a.run_dir or f"runs/expert-{a.env}",
+        resume=a.resume,
         eval_every=max(1, config.num_chunks // 20),
     )
     ddpg.save_ddpg_policy(out, state, config, rows)

@@ -177,6 +177,33 @@ def make_manifest(**fields) -> dict:
     }
 
 
+# what must match for a run_dir's checkpoint to be resumed; the run length may grow
+_RUN_KEYS = ("algo", "seed", "config", "hyper", "demos")
+_LENGTH_KEYS = ("total_sim_steps", "total_frames")
+
+
+def _check_same_run(path: Path, manifest: dict | None) -> None:
+    """Refuses to resume a checkpoint written by a run with other settings."""
+    if manifest is None or not path.exists():
+        return
+    old = json.loads(path.read_text())
+    new = json.loads(json.dumps(manifest, sort_keys=True))  # the form it is stored in
+
+    def key(m, k):
+        v = m.get(k)
+        if k == "config" and isinstance(v, dict):
+            v = {f: x for f, x in v.items() if f not in _LENGTH_KEYS}
+        return v
+
+    diff = [k for k in _RUN_KEYS if k in new and key(old, k) != key(new, k)]
+    if diff:
+        raise ValueError(
+            f"{path.parent} holds a checkpoint of a run with different {', '.join(diff)}; "
+            "resume it with the same settings, or start afresh (--no-resume or another "
+            "run folder)"
+        )
+
+
 def write_json(path: str | os.PathLike, obj: dict) -> None:
     data = json.dumps(obj, indent=2, sort_keys=True).encode()
     atomic_write(Path(path), lambda f: f.write(data))
@@ -257,6 +284,7 @@ def run_training(
         rd.mkdir(parents=True, exist_ok=True)
         ckpt = rd / CHECKPOINT
         if resume and ckpt.exists():
+            _check_same_run(rd / MANIFEST, manifest)
             state, meta = load_checkpoint(ckpt, state)
             start = int(meta["chunks_done"])
             rows = [r for r in _read_rows(rd / LOG) if int(float(r["chunk"])) < start]

@@ -66,3 +66,23 @@ def test_atomic_write_keeps_old_file_on_failure_and_usual_mode(tmp_path):
         atomic_write(p, boom)
     assert p.read_bytes() == b"one"  # the old file survives a failed write
     assert sorted(x.name for x in tmp_path.iterdir()) == ["f.bin"]  # no temp file left
+
+
+def test_resume_refuses_a_run_with_other_settings_but_may_grow(tmp_path):
+    import pytest
+
+    m = {"algo": "toy", "seed": 0, "config": {"lr": 0.1, "total_sim_steps": 30}}
+    kw = dict(state={"x": jnp.zeros(())}, chunk_fn=_chunk, run_dir=tmp_path, progress=False)
+    run_training(num_chunks=3, manifest=m, **kw)
+    other = {**m, "config": {"lr": 0.2, "total_sim_steps": 30}}
+    with pytest.raises(ValueError, match="different config"):
+        run_training(num_chunks=3, manifest=other, **kw)
+    with pytest.raises(ValueError, match="different seed"):
+        run_training(num_chunks=3, manifest={**m, "seed": 1}, **kw)
+    # a longer run with the same settings continues the checkpoint
+    longer = {**m, "config": {"lr": 0.1, "total_sim_steps": 50}}
+    s, rows = run_training(num_chunks=5, manifest=longer, **kw)
+    assert float(s["x"]) == 5.0 and [r["chunk"] for r in rows] == [0, 1, 2, 3, 4]
+    # resume=False starts afresh whatever the checkpoint holds
+    s, rows = run_training(num_chunks=2, manifest=other, resume=False, **kw)
+    assert float(s["x"]) == 2.0

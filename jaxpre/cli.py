@@ -168,6 +168,9 @@ class DemosExpert:
     """Training logs and checkpoint (default runs/expert-ENV)."""
     resume: bool = True
     """Continue from run_dir's checkpoint if there is one (same settings only)."""
+    keep: Literal["best", "last"] = "best"
+    """Save the actor of the best evaluation (20 over the run) or the last one. DDPG
+    often collapses late on hopper and walker2d; 'best' keeps the policy before that."""
     set: tuple[str, ...] = ()
     """Overrides KEY=VALUE of DDPGConfig / DDPGHyper fields."""
 
@@ -187,6 +190,7 @@ def demos_expert_main(argv):
     )
     config, hyper = ddpg_from_args(t)
     out = a.out or f"data/experts/{a.env}"
+    best: dict = {}
     state, rows = ddpg.train_ddpg(
         config,
         hyper,
@@ -194,9 +198,15 @@ def demos_expert_main(argv):
         run_dir=a.run_dir or f"runs/expert-{a.env}",
         resume=a.resume,
         eval_every=max(1, config.num_chunks // 20),
+        best=best,
     )
-    ddpg.save_ddpg_policy(out, state, config, rows)
-    print(f"expert for {a.env} saved to {out}")
+    extra = {"kept": "last", "final_eval_return": rows[-1].get("eval_return")}
+    if a.keep == "best" and "actor" in best:
+        state = state.replace(actor=best["actor"])
+        extra.update(kept="best", best_eval_return=best["eval_return"], best_chunk=best["chunk"])
+    ddpg.save_ddpg_policy(out, state, config, rows, extra=extra)
+    kept = extra.get("best_eval_return", extra["final_eval_return"])
+    print(f"expert for {a.env} ({extra['kept']}, eval return {kept}) saved to {out}")
 
 
 @dataclass

@@ -42,7 +42,7 @@ def demos():
     return synthetic_demos()
 
 
-def _run(demos=None, seed=0, run_dir=None, progress_fn=None, hyper=HYPER):
+def _run(demos=None, seed=0, run_dir=None, progress_fn=None, hyper=HYPER, best=None):
     return ddpg.train_ddpg(
         CFG,
         hyper,
@@ -51,6 +51,7 @@ def _run(demos=None, seed=0, run_dir=None, progress_fn=None, hyper=HYPER):
         run_dir=run_dir,
         progress=False,
         progress_fn=progress_fn,
+        best=best,
     )
 
 
@@ -76,10 +77,20 @@ def test_runs_with_demos_give_finite_metrics_and_both_phases(pretrained_run):
     assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(state.actor))
 
 
-def test_baseline_without_demos_runs():
-    _, rows = _run(None)
+def test_baseline_without_demos_runs_and_keeps_its_best_actor():
+    best = {}
+    state, rows = _run(None, best=best)
     assert len(rows) == 3 and all(np.isfinite(r["critic_loss"]) for r in rows)
     assert all(r["pretraining"] == 0.0 for r in rows)
+    evals = [r["eval_return"] for r in rows]
+    assert best["eval_return"] == max(evals) and best["chunk"] == int(np.argmax(evals))
+    if best["chunk"] == len(rows) - 1:
+        for a, b in zip(jax.tree.leaves(best["actor"]), jax.tree.leaves(state.actor), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    agent = ddpg.make_ddpg(CFG)  # the kept actor reproduces its evaluation
+    k_eval = jax.random.split(jax.random.PRNGKey(0))[1]
+    ret = agent.evaluate(best["actor"], jax.random.fold_in(k_eval, best["chunk"]))
+    np.testing.assert_allclose(float(ret), best["eval_return"], rtol=1e-5)
 
 
 def test_compiled_step_traced_once_across_both_phases(demos):

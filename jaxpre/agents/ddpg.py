@@ -504,12 +504,17 @@ def train_ddpg(
     checkpoint_every: int = 1,
     progress: bool = True,
     progress_fn=None,
+    best: dict | None = None,
 ):
     """One DDPG run from the command line's point of view; returns ``(state, rows)``.
 
     ``rows`` has one dict per chunk: the chunk's mean losses, ``sim_steps``,
     ``train_steps``, the training episodes' mean return and, every ``eval_every`` chunks,
     ``eval_return`` of the deterministic policy.
+
+    ``best``: a dict to fill with the actor of the best evaluation so far (``actor``,
+    ``eval_return``, ``chunk``; host copies), e.g. to keep an expert from before a late
+    collapse. Evaluations of an earlier, resumed part of the run are not seen.
     """
     agent = make_ddpg(config, demos)
     h = hyper.as_arrays()
@@ -525,10 +530,17 @@ def train_ddpg(
         hyper=hyper,
         demos=None if demos is None else demos.metadata,
     )
+
+    def eval_fn(s, c):
+        ret = float(evaluate(s.actor, jax.random.fold_in(k_eval, c)))
+        if best is not None and ret > best.get("eval_return", -float("inf")):
+            best.update(actor=jax.device_get(s.actor), eval_return=ret, chunk=c)
+        return {"eval_return": ret}
+
     return run_training(
         state=state,
         chunk_fn=lambda s: chunk(s, h, arrays),
-        eval_fn=lambda s, c: {"eval_return": evaluate(s.actor, jax.random.fold_in(k_eval, c))},
+        eval_fn=eval_fn,
         eval_every=eval_every,
         num_chunks=config.num_chunks,
         run_dir=run_dir,

@@ -34,10 +34,19 @@ format: $(STAMP)
 quickstart: $(STAMP)
 	$(BIN)/python experiments/quickstart.py $(OUTDIR)/quickstart
 
-# Expert policy and demonstrations for one MuJoCo task, from scratch (meant for the GPU).
+# Expert policy and demonstrations for one MuJoCo task, from scratch. On a GPU the wide
+# preset (1024 envs); EXPERT_PRESET=quickstart trains on a CPU (16 envs, (64, 64) nets, a
+# few minutes per 100k steps), as the shipped experts were.
+EXPERT_PRESET ?= gpu-wide
+EXPERT_STEPS ?= 600000
 demos: $(STAMP)
+ifeq ($(EXPERT_PRESET),gpu-wide)
 	$(BIN)/python experiments/gpu_ddpg.py experts $(ENV)
 	$(BIN)/python experiments/gpu_ddpg.py demos $(ENV) 10 1000
+else
+	$(BIN)/jaxpre demos expert --env $(ENV) --preset $(EXPERT_PRESET) --total-sim-steps $(EXPERT_STEPS) --run-dir $(OUTDIR)/expert-$(ENV) --no-resume
+	$(BIN)/jaxpre demos collect --policy data/experts/$(ENV) --episodes 10
+endif
 
 demos-all:
 	$(MAKE) demos ENV=halfcheetah

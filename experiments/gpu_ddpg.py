@@ -46,6 +46,7 @@ def experts(envs, evaluate=True):
         cfg = dataclasses.replace(WIDE, env=env, total_sim_steps=EXPERT_STEPS)
         hyper = ddpg.PRESETS["tuned"]
         t = time.time()
+        best: dict = {}
         state, rows = ddpg.train_ddpg(
             cfg,
             hyper,
@@ -54,14 +55,13 @@ def experts(envs, evaluate=True):
             eval_every=4 if evaluate else 0,
             checkpoint_every=10**6,
             progress=False,
+            best=best,
         )
-        ddpg.save_ddpg_policy(
-            f"data/experts/{env}",
-            state,
-            cfg,
-            rows,
-            extra={"preset": "gpu-wide", "hyper_preset": "tuned"},
-        )
+        extra = {"preset": "gpu-wide", "hyper_preset": "tuned", "kept": "last"}
+        if "actor" in best:  # the best evaluation, as `jaxpre demos expert` keeps
+            state = state.replace(actor=best["actor"])
+            extra.update(kept="best", best_eval_return=best["eval_return"])
+        ddpg.save_ddpg_policy(f"data/experts/{env}", state, cfg, rows, extra=extra)
         _keep(f"runs/expert-{env}", f"results/experts/{env}")
         ev = [r["eval_return"] for r in rows if "eval_return" in r]
         print(

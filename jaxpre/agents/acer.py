@@ -809,22 +809,22 @@ def train_acer(
             done = np.asarray(out.episodes["done"])
             returns += np.asarray(out.episodes["ret"])[done].tolist()
             lengths += np.asarray(out.episodes["length"])[done].tolist()
-            its = range(0)  # done: skip the per-iteration loop below
-        for it in its:
-            if config.fused_env:
-                ec, rollout, eps = live["rollout"](state.params, live["carry"], k_act, it * t)
-                live["carry"] = ec
-                done = np.asarray(eps["done"])
-                returns += np.asarray(eps["ret"])[done].tolist()
-                lengths += np.asarray(eps["length"])[done].tolist()
-            else:
-                rollout = host_rollout(live["env"], fns.act, state.params, k_act, it * t, t)
-                r, ln = live["env"].pop_completed()
-                returns += r
-                lengths += ln
-            state, replay, m = iteration(fns, config, state, replay, rollout, demo_arrays, h)
-            ms.append(m)
-        n_done = min(it0 + per_chunk, n_iter)
+        else:
+            for it in its:
+                if config.fused_env:
+                    ec, rollout, eps = live["rollout"](state.params, live["carry"], k_act, it * t)
+                    live["carry"] = ec
+                    done = np.asarray(eps["done"])
+                    returns += np.asarray(eps["ret"])[done].tolist()
+                    lengths += np.asarray(eps["length"])[done].tolist()
+                else:
+                    rollout = host_rollout(live["env"], fns.act, state.params, k_act, it * t, t)
+                    r, ln = live["env"].pop_completed()
+                    returns += r
+                    lengths += ln
+                state, replay, m = iteration(fns, config, state, replay, rollout, demo_arrays, h)
+                ms.append(m)
+        n_done = its.stop
         row = {k: float(np.mean([m[k] for m in ms])) for k in ms[0] if k != "updates"}
         row.update(
             updates=int(state.step),

@@ -2,7 +2,8 @@
 
 Uses the demonstration file shipped in data/demos/halfcheetah.npz (made on a CPU; `make
 demos ENV=halfcheetah EXPERT_PRESET=quickstart EXPERT_STEPS=150000` regenerates it). If it
-is missing, a short expert run makes stand-in demonstrations first. Writes runs/quickstart/{baseline,pretrained}/ and returns.png.
+is missing, a short expert run makes stand-in demonstrations first. Writes
+runs/quickstart/{baseline,pretrained}/ and returns.png.
 """
 
 from __future__ import annotations

@@ -323,15 +323,18 @@ def usage() -> str:
 
 
 def main(argv: typing.Sequence[str] | None = None) -> None:
+    """The console script. Returns None: the entry point passes the return value to
+    ``sys.exit``, which would print a returned object and exit with status 1."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(usage())
         return
     if argv[0] == "plot":
-        return plot_main(argv[1:])
+        plot_main(argv[1:])
+        return
     if len(argv) < 2 or (argv[0], argv[1]) not in COMMANDS:
         raise SystemExit(f"unknown command {' '.join(argv[:2])!r}\n\n{usage()}")
-    return COMMANDS[(argv[0], argv[1])](argv[2:])
+    COMMANDS[(argv[0], argv[1])](argv[2:])
 
 
 if __name__ == "__main__":

@@ -86,3 +86,14 @@ def test_resume_refuses_a_run_with_other_settings_but_may_grow(tmp_path):
     # resume=False starts afresh whatever the checkpoint holds
     s, rows = run_training(num_chunks=2, manifest=other, resume=False, **kw)
     assert float(s["x"]) == 2.0
+
+
+def test_console_script_returns_none_so_exit_status_is_zero(monkeypatch):
+    """The entry point calls sys.exit(main()): a command's return value (a sweep returns
+    its result) must not leak out, or the shell sees status 1 and a printed object."""
+    from jaxpre import cli
+
+    calls = []
+    monkeypatch.setitem(cli.COMMANDS, ("fake", "cmd"), lambda argv: calls.append(argv) or {1: 2})
+    assert cli.main(["fake", "cmd", "--x", "1"]) is None
+    assert calls == [["--x", "1"]]

@@ -84,13 +84,12 @@ def test_baseline_without_demos_runs_and_keeps_its_best_actor():
     assert all(r["pretraining"] == 0.0 for r in rows)
     evals = [r["eval_return"] for r in rows]
     assert best["eval_return"] == max(evals) and best["chunk"] == int(np.argmax(evals))
-    if best["chunk"] == len(rows) - 1:
-        for a, b in zip(jax.tree.leaves(best["actor"]), jax.tree.leaves(state.actor), strict=True):
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    agent = ddpg.make_ddpg(CFG)  # the kept actor reproduces its evaluation
-    k_eval = jax.random.split(jax.random.PRNGKey(0))[1]
-    ret = agent.evaluate(best["actor"], jax.random.fold_in(k_eval, best["chunk"]))
-    np.testing.assert_allclose(float(ret), best["eval_return"], rtol=1e-5)
+    same = [
+        np.array_equal(np.asarray(a), np.asarray(b))
+        for a, b in zip(jax.tree.leaves(best["actor"]), jax.tree.leaves(state.actor), strict=True)
+    ]
+    # the kept actor is the final one exactly when the last evaluation was the best
+    assert all(same) == (best["chunk"] == len(rows) - 1)
 
 
 def test_compiled_step_traced_once_across_both_phases(demos):

@@ -57,11 +57,14 @@ def experts(envs, evaluate=True):
             progress=False,
             best=best,
         )
-        extra = {"preset": "gpu-wide", "hyper_preset": "tuned", "kept": "last"}
-        if "actor" in best:  # the best evaluation, as `jaxpre demos expert` keeps
-            state = state.replace(actor=best["actor"])
-            extra.update(kept="best", best_eval_return=best["eval_return"])
-        ddpg.save_ddpg_policy(f"data/experts/{env}", state, cfg, rows, extra=extra)
+        ddpg.save_ddpg_policy(  # the best evaluation's actor, as `jaxpre demos expert`
+            f"data/experts/{env}",
+            state,
+            cfg,
+            rows,
+            extra={"preset": "gpu-wide", "hyper_preset": "tuned"},
+            best=best,
+        )
         _keep(f"runs/expert-{env}", f"results/experts/{env}")
         ev = [r["eval_return"] for r in rows if "eval_return" in r]
         print(

@@ -200,13 +200,10 @@ def demos_expert_main(argv):
         eval_every=max(1, config.num_chunks // 20),
         best=best,
     )
-    extra = {"kept": "last", "final_eval_return": rows[-1].get("eval_return")}
-    if a.keep == "best" and "actor" in best:
-        state = state.replace(actor=best["actor"])
-        extra.update(kept="best", best_eval_return=best["eval_return"], best_chunk=best["chunk"])
-    ddpg.save_ddpg_policy(out, state, config, rows, extra=extra)
-    kept = extra.get("best_eval_return", extra["final_eval_return"])
-    print(f"expert for {a.env} ({extra['kept']}, eval return {kept}) saved to {out}")
+    keep_best = a.keep == "best" and "actor" in best
+    ddpg.save_ddpg_policy(out, state, config, rows, best=best if keep_best else None)
+    ret = best["eval_return"] if keep_best else rows[-1].get("eval_return")
+    print(f"expert for {a.env} ({'best' if keep_best else 'last'}, eval return {ret}) -> {out}")
 
 
 @dataclass

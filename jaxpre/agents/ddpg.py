@@ -553,15 +553,25 @@ def train_ddpg(
     )
 
 
-def save_ddpg_policy(path, state, config, rows, extra=None):
+def save_ddpg_policy(path, state, config, rows, extra=None, best=None):
+    """Saves the run's actor; with ``best`` (filled by ``train_ddpg(best=...)``) the actor of
+    its best evaluation instead, recording which one was kept in the metadata."""
     from jaxpre.policies import save_policy
     from jaxpre.train import git_revision
 
     env = make_env(config.env, backend=config.backend)
     last = next((r["eval_return"] for r in reversed(rows) if "eval_return" in r), None)
+    actor, kept = state.actor, {"kept": "last"}
+    if best and "actor" in best:
+        actor = best["actor"]
+        kept = {
+            "kept": "best",
+            "best_eval_return": best["eval_return"],
+            "best_chunk": best["chunk"],
+        }
     return save_policy(
         path,
-        state.actor,
+        actor,
         algo="ddpg",
         env=config.env,
         backend=config.backend,
@@ -573,6 +583,7 @@ def save_ddpg_policy(path, state, config, rows, extra=None):
             "sim_steps": rows[-1]["sim_steps"],
             "git_revision": git_revision(),
             "command": sys.argv,
+            **kept,
             **(extra or {}),
         },
     )

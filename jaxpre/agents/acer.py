@@ -718,6 +718,14 @@ def _as_sampler(demos, config: ACERConfig):
     return make_segment_sampler(demos, config.demo_len, config.demo_batch)
 
 
+def _ended(episodes, returns: list, lengths: list) -> None:
+    """Appends the raw return and length of each episode that ended in ``episodes``
+    (``done`` / ``ret`` / ``length`` arrays of any matching shape, from fused acting)."""
+    done = np.asarray(episodes["done"])
+    returns += np.asarray(episodes["ret"])[done].tolist()
+    lengths += np.asarray(episodes["length"])[done].tolist()
+
+
 def xla_env_available() -> bool:
     """Whether ALE's .xla() can run on jax's default backend (CPU always; GPU only with a
     CUDA build of ale-py)."""
@@ -806,17 +814,13 @@ def train_acer(
             state, replay, live["carry"] = out.state, out.replay, out.env
             metrics = jax.device_get(out.metrics)
             ms = [{k: v[i] for k, v in metrics.items()} for i in range(len(its))]
-            done = np.asarray(out.episodes["done"])
-            returns += np.asarray(out.episodes["ret"])[done].tolist()
-            lengths += np.asarray(out.episodes["length"])[done].tolist()
+            _ended(out.episodes, returns, lengths)
         else:
             for it in its:
                 if config.fused_env:
                     ec, rollout, eps = live["rollout"](state.params, live["carry"], k_act, it * t)
                     live["carry"] = ec
-                    done = np.asarray(eps["done"])
-                    returns += np.asarray(eps["ret"])[done].tolist()
-                    lengths += np.asarray(eps["length"])[done].tolist()
+                    _ended(eps, returns, lengths)
                 else:
                     rollout = host_rollout(live["env"], fns.act, state.params, k_act, it * t, t)
                     r, ln = live["env"].pop_completed()

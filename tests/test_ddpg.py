@@ -11,30 +11,13 @@ import numpy as np
 import pytest
 
 from jaxpre.agents import ddpg
-from jaxpre.demos import random_demonstrations
 from jaxpre.envs.brax import make_env
 
-CFG = ddpg.DDPGConfig(
-    env="halfcheetah",
-    num_envs=4,
-    updates_per_step=2,
-    episode_length=20,
-    hidden=(16, 16),
-    batch_size=16,
-    buffer_size=1_000,
-    learning_starts=16,
-    iterations_per_chunk=25,
-    total_sim_steps=300,  # 3 chunks of 100 simulation steps
-    demo_segment_length=5,
-    demo_batch_size=4,
-    eval_envs=2,
-)
+from tiny import TINY_DDPG, synthetic_demos
+
+CFG = TINY_DDPG  # 3 chunks of 100 simulation steps
 # 50 updates per chunk: pretraining ends inside the second chunk.
 HYPER = ddpg.DDPGHyper(pretrain_updates=70.0)
-
-
-def synthetic_demos(obs_size=17, act_size=6, episodes=3, length=12, seed=0):
-    return random_demonstrations(obs_size, act_size, episodes=episodes, length=length, seed=seed)
 
 
 @pytest.fixture(scope="module")

@@ -19,35 +19,16 @@ import pytest
 
 from jaxpre import sweep
 from jaxpre.agents import ddpg
-from jaxpre.demos import random_demonstrations
 
-# 3 chunks of 25 iterations (100 simulation steps, 50 updates each): test_ddpg.py's config,
-# so the single runs share that file's compiled programs through the persistent cache.
-CFG = ddpg.DDPGConfig(
-    env="halfcheetah",
-    num_envs=4,
-    updates_per_step=2,
-    episode_length=20,
-    hidden=(16, 16),
-    batch_size=16,
-    buffer_size=1_000,
-    learning_starts=16,
-    iterations_per_chunk=25,
-    total_sim_steps=300,
-    demo_segment_length=5,
-    demo_batch_size=4,
-    eval_envs=2,
-)
+from tiny import TINY_DDPG, synthetic_demos
+
+CFG = TINY_DDPG  # also imported by the 4-device subprocess below
 HYPER = ddpg.DDPGHyper(lambda_q=1.0, lambda_pi=1.0)
 # point 0: no pretraining (the baseline); point 1: pretraining ends inside chunk 1
 GRID = {"pretrain_updates": [0.0, 70.0]}
 SEEDS = 2
 KEYS = ("critic_loss", "actor_loss", "q", "expert_hinge", "pretraining")
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def synthetic_demos(obs_size=17, act_size=6, episodes=3, length=12, seed=0):
-    return random_demonstrations(obs_size, act_size, episodes=episodes, length=length, seed=seed)
 
 
 @pytest.fixture(scope="module")

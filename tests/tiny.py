@@ -1,0 +1,26 @@
+"""The tiny DDPG setting that test_ddpg.py and test_sweep.py share, so that the sweep's
+single runs reuse test_ddpg's compiled programs through the persistent compile cache."""
+
+from jaxpre.agents import ddpg
+from jaxpre.demos import random_demonstrations
+
+# 3 chunks of 25 iterations (100 simulation steps, 50 updates each)
+TINY_DDPG = ddpg.DDPGConfig(
+    env="halfcheetah",
+    num_envs=4,
+    updates_per_step=2,
+    episode_length=20,
+    hidden=(16, 16),
+    batch_size=16,
+    buffer_size=1_000,
+    learning_starts=16,
+    iterations_per_chunk=25,
+    total_sim_steps=300,
+    demo_segment_length=5,
+    demo_batch_size=4,
+    eval_envs=2,
+)
+
+
+def synthetic_demos(obs_size=17, act_size=6, episodes=3, length=12, seed=0):
+    return random_demonstrations(obs_size, act_size, episodes=episodes, length=length, seed=seed)

@@ -230,10 +230,10 @@ def _reference_loss(params, net, batch, h):
     return sum(pol_terms) / n + h.value_coef * sum(val_terms) / n
 
 
-@pytest.mark.parametrize("trust_region", [False, True])
-def test_update_equals_reference_without_trust_region(trust_region):
+@pytest.mark.parametrize("trust_region,eps_in_sqrt", [(False, False), (True, False), (False, True)])
+def test_update_equals_reference_without_trust_region(trust_region, eps_in_sqrt):
     # trust_region=True with a huge delta must equal no trust region: the projection is off.
-    cfg = dataclasses.replace(TINY, trust_region=trust_region)
+    cfg = dataclasses.replace(TINY, trust_region=trust_region, rms_eps_in_sqrt=eps_in_sqrt)
     h = acer.ACERHyper(c=1.0, delta=1e9, lr=1e-3, max_grad_norm=1e6, avg_decay=0.9)
     net = acer.make_network(cfg, 4)
     state = acer.init(cfg, 4, jax.random.PRNGKey(0))
@@ -251,8 +251,8 @@ def test_update_equals_reference_without_trust_region(trust_region):
     )
     g_norm = float(np.sqrt(sum(np.sum(np.square(x)) for x in jax.tree.leaves(ref_g))))
     np.testing.assert_allclose(float(m.grad_norm), g_norm, rtol=1e-4)
-    # RMSProp (decay 0.99, eps 1e-5 inside the sqrt, as TF/baselines) from zero second
-    # moments, then the average network
+    # RMSProp (decay 0.99, eps 1e-5 outside the sqrt as torch's, or inside it as TF's) from
+    # zero second moments, then the average network
     for p0, g, p1, avg in zip(
         jax.tree.leaves(state.params),
         jax.tree.leaves(ref_g),
@@ -261,12 +261,30 @@ def test_update_equals_reference_without_trust_region(trust_region):
         strict=True,
     ):
         g = np.asarray(g, np.float64)
-        expect = np.asarray(p0) - 1e-3 * g / np.sqrt(0.01 * g * g + 1e-5)  # eps in sqrt (TF)
+        if eps_in_sqrt:
+            expect = np.asarray(p0) - 1e-3 * g / np.sqrt(0.01 * g * g + 1e-5)
+        else:
+            expect = np.asarray(p0) - 1e-3 * g / (np.sqrt(0.01 * g * g) + 1e-5)
         np.testing.assert_allclose(np.asarray(p1), expect, rtol=1e-4, atol=1e-6)
         np.testing.assert_allclose(
             np.asarray(avg), 0.9 * np.asarray(p0) + 0.1 * np.asarray(p1), rtol=1e-5, atol=1e-7
         )
     assert int(new.step) == 1
+
+
+@pytest.mark.parametrize("scale", [1e-4, 1.0])
+def test_default_rmsprop_step_is_about_lr_whatever_the_gradient_scale(scale):
+    # ACER's per-weight gradients on Breakout are ~1e-4; with eps = 1e-5 inside the sqrt
+    # (TF's RMSProp) the step would be ~0.03 lr for them, and ACER did not learn.
+    opt = acer.make_optimizer(acer.ACERConfig())
+    params = jnp.zeros(3)
+    g = jnp.full(3, scale, jnp.float32)
+    step = jax.jit(lambda st: opt.update(g, st, params))
+    st = opt.init(params)
+    for _ in range(600):  # nu reaches (1 - 0.99^600) g^2 = g^2
+        upd, st = step(st)
+    ratio = float(jnp.abs(upd[0])) / 7e-4
+    assert 0.85 < ratio <= 1.0, ratio
 
 
 def test_trust_region_changes_the_step_when_active():

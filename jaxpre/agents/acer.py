@@ -73,6 +73,10 @@ class ACERConfig:
     trust_region: bool = True
     rms_decay: float = 0.99
     rms_eps: float = 1e-5
+    # eps outside the square root, as torch.optim.RMSprop: the step is about lr whatever the
+    # gradient's scale. Inside it (TF's RMSProp), sqrt(1e-5) = 3e-3 swamps ACER's per-weight
+    # gradients (~1e-4 on Breakout) and shrinks the step ~40-fold (see results/README.md)
+    rms_eps_in_sqrt: bool = False
     demo_batch: int = 16  # demonstration segments per update while pretraining
     demo_len: int = 20  # length of each demonstration segment
     hinge_per_segment: bool = False
@@ -196,7 +200,10 @@ def make_network(config: ACERConfig, num_actions: int) -> AtariCNN:
 
 def make_optimizer(config: ACERConfig) -> optax.GradientTransformation:
     return optax.inject_hyperparams(optax.rmsprop)(
-        learning_rate=7e-4, decay=config.rms_decay, eps=config.rms_eps
+        learning_rate=7e-4,
+        decay=config.rms_decay,
+        eps=config.rms_eps,
+        eps_in_sqrt=config.rms_eps_in_sqrt,
     )
 
 

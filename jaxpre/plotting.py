@@ -38,14 +38,31 @@ def smooth(y: np.ndarray, window: int) -> np.ndarray:
     return out
 
 
+def axes_of(rows) -> tuple[str, str, str, str]:
+    """(x column, y column, x label, y label) of a log: ACER logs count emulator frames and
+    training episode returns, DDPG logs simulation steps and evaluation returns."""
+    if rows and "frames" in rows[0]:
+        return "frames", "episode_return", "emulator frames", "training episode return"
+    return "sim_steps", "eval_return", "simulation steps", "evaluation return"
+
+
 def pretrain_end(rows, manifest: dict | None) -> float | None:
-    """Simulation step at which pretraining stopped, if the run pretrained."""
+    """Where pretraining stopped (on the log's x axis), if the run pretrained: the first row
+    whose cumulative updates reach ``pretrain_updates`` (DDPG's ``train_steps``), or, for
+    logs without that column (ACER), the first row where the ``pretraining`` flag's mean
+    over the chunk drops below 1."""
     if not manifest or not manifest.get("demos"):
         return None
+    x = axes_of(rows)[0]
     n = float(manifest.get("hyper", {}).get("pretrain_updates", 0))
+    if n <= 0:
+        return None
     for r in rows:
-        if float(r.get("train_steps", 0)) >= n > 0:
-            return float(r["sim_steps"])
+        if "train_steps" in r:
+            if float(r["train_steps"]) >= n:
+                return float(r[x])
+        elif float(r.get("pretraining", 0)) < 1:
+            return float(r[x])
     return None
 
 
@@ -57,11 +74,13 @@ def plot_runs(run_dirs, out, *, title: str = "", labels=None, window: int = 5):
 
     fig, ax = plt.subplots(figsize=(6, 4))
     expert = None
+    xlabel = ylabel = None
     for i, d in enumerate(run_dirs):
         rows = read_log(d)
         mpath = Path(d) / "manifest.json"
         manifest = json.loads(mpath.read_text()) if mpath.exists() else {}
-        x, y = curve(rows)
+        xc, yc, xlabel, ylabel = axes_of(rows)
+        x, y = curve(rows, xc, yc)
         label = labels[i] if labels else ("pretrained" if manifest.get("demos") else "baseline")
         color = f"C{i}"
         ax.plot(x, y, color=color, alpha=0.3)
@@ -74,8 +93,8 @@ def plot_runs(run_dirs, out, *, title: str = "", labels=None, window: int = 5):
             expert = ret["mean"]
     if expert is not None:
         ax.axhline(expert, color="saddlebrown", linestyle="--", linewidth=1, label="expert")
-    ax.set_xlabel("simulation steps")
-    ax.set_ylabel("evaluation return")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
     if title:
         ax.set_title(title)
     ax.legend()

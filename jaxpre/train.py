@@ -325,12 +325,12 @@ def run_training(
             if bar is not None:
                 post = {}
                 if steps is not None:
-                    post["steps"] = f"{int(steps):,}"
+                    post[steps_key] = f"{int(steps):,}"
                 ret = next((r[return_key] for r in reversed(rows) if return_key in r), None)
                 if ret is not None:
                     post["return"] = f"{ret:.1f}"
                 if "steps_per_s" in row:
-                    post["steps/s"] = f"{row['steps_per_s']:,.0f}"
+                    post[f"{steps_key}/s"] = f"{row['steps_per_s']:,.0f}"
                 bar.set_postfix(post)
                 bar.update(1)
             if out_of_time:

@@ -1,0 +1,82 @@
+"""Plots of DDPG and ACER logs: the right columns, the end of pretraining, a PNG written."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from jaxpre import plotting
+
+
+def _run(tmp_path, name, rows, manifest):
+    d = tmp_path / name
+    d.mkdir()
+    with open(d / "log.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    (d / "manifest.json").write_text(json.dumps(manifest))
+    return d
+
+
+def _acer_rows():
+    # 4 chunks of 100 updates; pretraining covers the first 150 updates
+    flags = [1.0, 0.5, 0.0, 0.0]
+    return [
+        {"chunk": c, "frames": 1000 * (c + 1), "episode_return": c + 0.5, "pretraining": p}
+        for c, p in enumerate(flags)
+    ]
+
+
+def _ddpg_rows():
+    return [
+        {
+            "chunk": c,
+            "sim_steps": 2000 * (c + 1),
+            "train_steps": 1000 * (c + 1),
+            "eval_return": "" if c == 1 else 10.0 * c,
+            "pretraining": float(c < 2),
+        }
+        for c in range(4)
+    ]
+
+
+DEMOS = {"path": "d.npz", "returns": {"mean": 7.0}}
+
+
+def test_acer_log_axes_and_pretraining_end(tmp_path):
+    rows = plotting.read_log(_run(tmp_path, "a", _acer_rows(), {}))
+    xc, yc, _, _ = plotting.axes_of(rows)
+    assert (xc, yc) == ("frames", "episode_return")
+    x, y = plotting.curve(rows, xc, yc)
+    np.testing.assert_array_equal(x, [1000, 2000, 3000, 4000])
+    np.testing.assert_array_equal(y, [0.5, 1.5, 2.5, 3.5])
+    m = {"demos": DEMOS, "hyper": {"pretrain_updates": 150}}
+    assert plotting.pretrain_end(rows, m) == 2000.0  # first chunk not wholly pretraining
+    assert plotting.pretrain_end(rows, {"demos": None, "hyper": {"pretrain_updates": 150}}) is None
+
+
+def test_ddpg_log_axes_skip_missing_evals_and_pretraining_end(tmp_path):
+    rows = plotting.read_log(_run(tmp_path, "d", _ddpg_rows(), {}))
+    xc, yc, _, _ = plotting.axes_of(rows)
+    assert (xc, yc) == ("sim_steps", "eval_return")
+    x, y = plotting.curve(rows, xc, yc)
+    np.testing.assert_array_equal(x, [2000, 6000, 8000])
+    m = {"demos": DEMOS, "hyper": {"pretrain_updates": 2500}}
+    assert plotting.pretrain_end(rows, m) == 6000.0  # train_steps 3000 >= 2500
+
+
+@pytest.mark.parametrize("kind", ["acer", "ddpg"])
+def test_plot_runs_writes_a_png(tmp_path, kind):
+    rows = _acer_rows() if kind == "acer" else _ddpg_rows()
+    m = {"demos": DEMOS, "hyper": {"pretrain_updates": 150}}
+    runs = [_run(tmp_path, "base", rows, {}), _run(tmp_path, "pre", rows, m)]
+    out = plotting.plot_runs(runs, tmp_path / "p" / "plot.png", title=kind)
+    data = (tmp_path / "p" / "plot.png").read_bytes()
+    assert str(out).endswith("plot.png") and data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
+
+
+def test_smooth_is_a_trailing_mean():
+    y = np.array([1.0, 3.0, 5.0, 7.0])
+    np.testing.assert_allclose(plotting.smooth(y, 2), [1.0, 2.0, 4.0, 6.0])

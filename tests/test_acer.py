@@ -281,10 +281,10 @@ def test_default_rmsprop_step_is_about_lr_whatever_the_gradient_scale(scale):
     g = jnp.full(3, scale, jnp.float32)
     step = jax.jit(lambda st: opt.update(g, st, params))
     st = opt.init(params)
-    for _ in range(600):  # nu reaches (1 - 0.99^600) g^2 = g^2
+    for _ in range(1000):  # nu = (1 - 0.99^1000) g^2, within 5e-5 of g^2
         upd, st = step(st)
-    ratio = float(jnp.abs(upd[0])) / 7e-4
-    assert 0.85 < ratio <= 1.0, ratio
+    ratio = float(jnp.abs(upd[0])) / 7e-4  # 1 / (1 + eps / |g|) with eps outside the sqrt
+    assert 0.85 < ratio <= 1.001, ratio
 
 
 def test_trust_region_changes_the_step_when_active():

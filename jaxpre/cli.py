@@ -269,21 +269,26 @@ def demos_collect_main(argv):
 
 @dataclass
 class Plot:
-    """Plot evaluation return against simulation steps for one or more run folders."""
+    """Plot the return curves of one or more run folders: evaluation return against
+    simulation steps for DDPG, training episode return against frames for ACER."""
 
-    runs: tuple[str, ...]
+    runs: tyro.conf.Positional[tuple[str, ...]]
     """Run folders (each with log.csv and manifest.json)."""
     out: str = "returns.png"
     """Image to write."""
     title: str = ""
     """Figure title."""
+    labels: tuple[str, ...] = ()
+    """One legend label per run (default: 'pretrained' or 'baseline' from the manifest)."""
 
 
 def plot_main(argv):
     a = tyro.cli(Plot, args=argv, prog="jaxpre plot")
     from jaxpre.plotting import plot_runs
 
-    plot_runs(a.runs, a.out, title=a.title)
+    if a.labels and len(a.labels) != len(a.runs):
+        raise SystemExit(f"--labels: {len(a.labels)} labels for {len(a.runs)} runs")
+    plot_runs(a.runs, a.out, title=a.title, labels=a.labels or None)
     print(f"wrote {a.out}")
 
 

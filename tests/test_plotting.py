@@ -80,3 +80,15 @@ def test_plot_runs_writes_a_png(tmp_path, kind):
 def test_smooth_is_a_trailing_mean():
     y = np.array([1.0, 3.0, 5.0, 7.0])
     np.testing.assert_allclose(plotting.smooth(y, 2), [1.0, 2.0, 4.0, 6.0])
+
+
+def test_plot_command_labels_each_run_and_rejects_a_wrong_count(tmp_path, monkeypatch):
+    from jaxpre import cli
+
+    runs = [str(_run(tmp_path, n, _acer_rows(), {})) for n in ("a", "b")]
+    seen = {}
+    monkeypatch.setattr(plotting, "plot_runs", lambda r, o, **kw: seen.update(kw, runs=r))
+    cli.plot_main([*runs, "--out", str(tmp_path / "x.png"), "--labels", "one", "two"])
+    assert seen["labels"] == ("one", "two") and list(seen["runs"]) == runs
+    with pytest.raises(SystemExit, match="1 labels for 2 runs"):
+        cli.plot_main([*runs, "--labels", "one"])

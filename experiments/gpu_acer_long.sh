@@ -11,7 +11,10 @@
 #                   $OUT/pack.tgz (log, manifest, policy, train log) and $OUT/breakout-demos.npz
 # Every phase copies the log so far to $OUT, so a lost machine loses only the rest.
 # Usage: OUT=/some/dir bash experiments/gpu_acer_long.sh start 21
-# (BENCH=0 skips the bench; TRAIN_ARGS adds `jaxpre train acer` flags, e.g. for a CPU smoke run.)
+# The GPU machine lacks the CLI's tyro: fetch it with the env wheels,
+#   bash ../shared/device/wheels.sh tyro==1.0.17 docstring_parser==0.17.0 typeguard==4.4.4
+# BENCH=0 skips the bench, DEMO_EPISODES=0 the demonstrations; TRAIN_ARGS adds
+# `jaxpre train acer` flags, e.g. for a CPU smoke run.
 set -u
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/jaxpre-out}
@@ -31,7 +34,7 @@ watch_for() {  # watch_for SECONDS: progress every 60 s, stop early when the job
     (( s > 60 )) && s=60
     (( s < 1 )) && s=1
     sleep "$s"
-    [[ -f $R/log.csv ]] && tail -1 "$R/log.csv" | cut -c1-200
+    [[ -f $R/log.csv ]] && tail -1 "$R/log.csv" | cut -c1-200 && cp "$R/log.csv" "$OUT/acer-breakout-log.csv"
   done
   snapshot
 }
@@ -51,8 +54,8 @@ case "${1:-}" in
       ${PY:-python3} -m jaxpre.cli train acer --game breakout --pretrain-updates 0 \
         --max-minutes $minutes --run-dir $R --save-policy $A/breakout-expert \
         --iterations-per-chunk 50 --checkpoint-every 1000 --no-resume ${TRAIN_ARGS:-}
-      timeout 90 ${PY:-python3} -m jaxpre.cli demos atari --policy $A/breakout-expert \
-        --episodes 4 --num-envs 4 --out $A/breakout-demos.npz
+      (( ${DEMO_EPISODES:-4} > 0 )) && timeout 90 ${PY:-python3} -m jaxpre.cli demos atari --policy $A/breakout-expert \
+        --episodes ${DEMO_EPISODES:-4} --num-envs 4 --out $A/breakout-demos.npz
       cp $R/log.csv $A/acer-breakout-log.csv; cp $R/manifest.json $A/acer-breakout-manifest.json
       touch $A/DONE" > "$A/acer-train.log" 2>&1 < /dev/null &
     watch_for "${3:-560}"

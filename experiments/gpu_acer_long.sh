@@ -23,8 +23,9 @@ R=/tmp/acer-breakout   # run dir (its checkpoint holds the whole replay: not pac
 mkdir -p "$OUT" "$A"
 start=$(date +%s)
 filt() { grep -v -i -E "warn|A.L.E:|Powered by Stella"; }
+copy_log() { [[ -f $R/log.csv ]] && cp "$R/log.csv" "$OUT/acer-breakout-log.csv"; }
 snapshot() {
-  [[ -f $R/log.csv ]] && cp "$R/log.csv" "$OUT/acer-breakout-log.csv"
+  copy_log
   tr '\r' '\n' < "$A/acer-train.log" 2>/dev/null | filt | grep -v "^$" | tail -3
 }
 watch_for() {  # watch_for SECONDS: progress every 60 s, stop early when the job is done
@@ -34,7 +35,7 @@ watch_for() {  # watch_for SECONDS: progress every 60 s, stop early when the job
     (( s > 60 )) && s=60
     (( s < 1 )) && s=1
     sleep "$s"
-    [[ -f $R/log.csv ]] && tail -1 "$R/log.csv" | cut -c1-200 && cp "$R/log.csv" "$OUT/acer-breakout-log.csv"
+    copy_log && tail -1 "$R/log.csv" | cut -c1-200
   done
   snapshot
 }

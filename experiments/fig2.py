@@ -131,14 +131,22 @@ ABLATIONS = [
 # ------------------------------------------------------------------------------- run
 
 
-def build(task: str, scale: Scale, total_sim_steps: int | None = None, backend: str = "mjx"):
-    """``(config, hyper)`` of one task at one scale."""
+def build(
+    task: str,
+    scale: Scale,
+    total_sim_steps: int | None = None,
+    backend: str = "mjx",
+    physics: str | None = None,
+):
+    """``(config, hyper)`` of one task at one scale (``physics``: the preset's if None)."""
     from jaxpre.agents import ddpg_config
 
+    preset = ddpg_config.CONFIG_PRESETS[scale.preset]
     config = dataclasses.replace(
-        ddpg_config.CONFIG_PRESETS[scale.preset],
+        preset,
         env=task,
         backend=backend,
+        physics=physics or preset.physics,
         iterations_per_chunk=scale.iterations_per_chunk,
         total_sim_steps=total_sim_steps or scale.total_sim_steps,
         eval_every_steps=scale.eval_every_steps,
@@ -174,6 +182,8 @@ def run_task(
     force: bool = False,
     config_override=None,
     progress: bool = True,
+    physics: str | None = None,
+    checkpoint_every: int | None = None,
 ) -> Path:
     """One task as one vmapped sweep over ``arms`` x ``seeds``; returns its folder.
 
@@ -189,7 +199,7 @@ def run_task(
         print(f"{task}: complete in {out}, skipped (--force reruns it)")
         return out
     out.mkdir(parents=True, exist_ok=True)
-    config, hyper = build(task, scale, total_sim_steps)
+    config, hyper = build(task, scale, total_sim_steps, physics=physics)
     if config_override is not None:
         config = config_override(config)
     demo_path = demos_dir / f"{task}.npz"
@@ -238,7 +248,7 @@ def run_task(
         eval_every=scale.eval_every,
         progress=progress,
         resume=not force,
-        checkpoint_every=scale.checkpoint_every,
+        checkpoint_every=scale.checkpoint_every if checkpoint_every is None else checkpoint_every,
     )
     info.update(
         complete=True,
@@ -718,6 +728,15 @@ def main(argv=None) -> None:
     )
     r.add_argument("--ablations", action="store_true", help="the halfcheetah ablation grid instead")
     r.add_argument("--force", action="store_true", help="rerun tasks marked complete")
+    r.add_argument(
+        "--physics", default=None, help="physics setting (brax, fast, warp; default: the preset's)"
+    )
+    r.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=None,
+        help="chunks between sweep checkpoints (0: none; default: the scale's)",
+    )
     r.add_argument("--no-plot", action="store_true", help="skip the figure and tables at the end")
     r.add_argument("--no-progress", action="store_true")
     q = sub.add_parser("plot", help="figure and docs/RESULTS.md tables from the curves")
@@ -761,6 +780,8 @@ def main(argv=None) -> None:
             out_name="ablations",
             force=a.force,
             progress=not a.no_progress,
+            physics=a.physics,
+            checkpoint_every=a.checkpoint_every,
         )
     else:
         for task in tasks:
@@ -773,6 +794,8 @@ def main(argv=None) -> None:
                 a.total_sim_steps,
                 force=a.force,
                 progress=not a.no_progress,
+                physics=a.physics,
+                checkpoint_every=a.checkpoint_every,
             )
     if not a.no_plot:
         for f in plot_root(root):

@@ -26,7 +26,8 @@ t0=$(date +%s)
 noise="warn|warp|settotalmass|A.L.E:|Powered by Stella|^$"
 pack() {
   tr '\r' '\n' < "$J/log" | grep -v -i -E "$noise" > "$OUT/$name.log"
-  tar czf "$OUT/$name.tgz" -C "$J" out
+  # never the sweep checkpoints (replay buffers, GBs): they stay on the machine
+  tar czf "$OUT/$name.tgz" --exclude="*checkpoint*.npz" -C "$J" out
 }
 case "$phase" in
   start)

@@ -7,6 +7,9 @@ ENV     ?= halfcheetah
 GAME    ?= breakout
 BACKEND ?= mjx
 OUTDIR  ?= runs
+# test workers (pytest-xdist); each test file stays on one worker, so its module fixtures
+# (the sweeps and runs its tests read) are built once
+TEST_WORKERS ?= 2
 
 .PHONY: install test lint format quickstart demos demos-all demos-atari acer-paper bench \
         bench-ddpg bench-acer bench-sweep bench-eval bench-physics faithfulness sweep-paper fig2 \
@@ -21,7 +24,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check jaxpre tests experiments

@@ -362,3 +362,15 @@ def test_checks_catch_broken_solver():
     for task in ENVS:
         fails = check_faithful(task, SolverOptions(iterations=1, ls_iterations=1))
         assert any("observations over the first" in f for f in fails), (task, fails)
+
+
+def test_configs_refuse_an_unknown_physics_before_building_anything():
+    from jaxpre.agents.cacer_config import CACERConfig
+    from jaxpre.agents.ddpg_config import DDPGConfig
+
+    for cls in (DDPGConfig, CACERConfig):
+        with pytest.raises(
+            ValueError, match=r"physics must be one of brax, fast, warp, got 'turbo'"
+        ):
+            cls(physics="turbo")
+        assert cls(physics="fast").physics == "fast"

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxpre.envs.physics import DEFAULT_PHYSICS
+from jaxpre.envs.physics import DEFAULT_PHYSICS, PHYSICS
 from jaxpre.errors import (
     COUNT,
     DECAY,
@@ -110,6 +110,10 @@ class CACERConfig:
 
     def __post_init__(self):
         check_fields(self, CONFIG_RULES, default=None)
+        if self.physics not in PHYSICS:
+            raise ConfigError(
+                f"CACERConfig.physics must be one of {', '.join(PHYSICS)}, got {self.physics!r}"
+            )
         if 0 < self.eval_every_steps < self.num_envs:
             raise ConfigError(
                 f"CACERConfig.eval_every_steps={self.eval_every_steps} is below num_envs="

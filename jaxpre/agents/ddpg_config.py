@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxpre.envs.physics import DEFAULT_PHYSICS
+from jaxpre.envs.physics import DEFAULT_PHYSICS, PHYSICS
 from jaxpre.errors import (
     COUNT,
     DISCOUNT,
@@ -122,6 +122,10 @@ class DDPGConfig:
 
     def __post_init__(self):
         check_fields(self, CONFIG_RULES, default=None)
+        if self.physics not in PHYSICS:
+            raise ConfigError(
+                f"DDPGConfig.physics must be one of {', '.join(PHYSICS)}, got {self.physics!r}"
+            )
         if self.noise not in ("ou", "gaussian"):
             raise ConfigError(f"DDPGConfig.noise must be 'ou' or 'gaussian', got {self.noise!r}")
         if self.buffer_size < self.num_envs:

@@ -12,7 +12,7 @@ OUTDIR  ?= runs
 TEST_WORKERS ?= 2
 
 .PHONY: install test lint format quickstart demos demos-all demos-atari acer-paper bench \
-        bench-ddpg bench-acer bench-sweep bench-eval bench-physics faithfulness sweep-paper fig2 \
+        bench-ddpg bench-acer bench-sweep bench-eval bench-physics bench-peers faithfulness sweep-paper fig2 \
         fig2-ablations fig2-plot fig2-cpu methods methods-cpu clean
 
 install: $(STAMP)
@@ -133,6 +133,14 @@ bench-eval: $(STAMP)
 PHYSICS_ARGS ?=
 bench-physics: $(STAMP)
 	$(BIN)/python experiments/bench_physics.py $(PHYSICS_ARGS)
+
+# jaxpre DDPG against the peers a user would pick instead (rejax TD3, Brax SAC) and the
+# physical floors, matched settings, at 128 and 1024 envs (CPU: 16); JSON to
+# results/bench/peers-CARD.json. The peers need `pip install -e '.[bench]'` (a peer that is
+# missing gets a "not installed" row). PEERS_ARGS="--physics fast --max-minutes 50" etc.
+PEERS_ARGS ?=
+bench-peers: $(STAMP)
+	$(BIN)/python experiments/bench_peers.py $(PEERS_ARGS)
 
 # MuJoCo C, brax and the physics settings against each other (CPU is fine, ~10 minutes).
 faithfulness: $(STAMP)

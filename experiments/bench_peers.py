@@ -42,13 +42,17 @@ prints a table; ``--max-minutes`` starts no new row after that much wall time.
 
 On a CPU the defaults are 16 envs, a 20,000-step budget and 1 and 4 seeds.
 
-A bare GPU machine (jax+CUDA, flax, optax, orbax, chex, numpy, scipy, pyyaml, absl-py,
-cloudpickle, six, jinja2, matplotlib, seaborn) needs these wheels, installed with
-``pip install --no-deps --target /tmp/site``: mujoco==3.17.0 mujoco-mjx==3.17.0
-brax==0.14.2 gymnasium==1.4.0 farama-notifications==0.0.6 ml-collections==1.1.0
-tensorboardx==2.6.5 trimesh==5.2.4 jaxopt==0.8.5 glfw==2.11.0 pyopengl==3.1.10 (jaxpre and
-brax) and rejax==0.1.3 gymnax==0.0.9 distrax==0.1.9 tfp-nightly==0.26.0.dev20261128
-dm-tree==0.1.10 gast==0.7.0 decorator==5.3.2 (rejax TD3); Brax SAC needs nothing more.
+A bare GPU machine (jax+CUDA, flax, optax, orbax, chex, numpy, and the image's absl-py,
+scipy, pyyaml, cloudpickle, six, attrs, wrapt, jinja2, matplotlib, seaborn) needs these
+wheels (Python 3.12, x86-64), installed with ``pip install --no-deps --target /tmp/site``:
+jaxpre and brax: mujoco==3.17.0 mujoco-mjx==3.17.0 brax==0.14.2 gymnasium==1.4.0
+farama-notifications==0.0.6 ml-collections==1.1.0 jaxopt==0.8.5 trimesh==5.2.4
+glfw==2.11.0 (``shared/device/wheels.sh`` fetches these, with a few more); rejax TD3 adds
+rejax==0.1.3 gymnax==0.0.9 distrax==0.1.9 tfp-nightly==0.26.0.dev20261128 dm-tree==0.1.10
+decorator==5.3.2 (the modules this script imports, read from ``sys.modules`` after a run;
+tfp-nightly's declared gast is not imported on this path); Brax SAC needs nothing more.
+These were run with jax 0.10.2 on the CPU; the GPU image's jax (0.11.2 when last read) is
+untried with rejax.
 """
 
 from __future__ import annotations
@@ -613,6 +617,7 @@ def add_ratios(rows: list[dict]) -> None:
         for r in group:
             for k in derived:
                 r.pop(k, None)
+        for r in group:
             if r["status"] != "ok" or r["system"] in ("floor-env", "floor-update"):
                 continue
             if r["system"] == "floor-update-pretrain":

@@ -19,6 +19,7 @@ def load_script():
         "bench_peers", ROOT / "experiments" / "bench_peers.py"
     )
     mod = importlib.util.module_from_spec(spec)
+    sys.modules["bench_peers"] = mod  # dataclasses look their module up
     spec.loader.exec_module(mod)
     return mod
 

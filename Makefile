@@ -7,9 +7,6 @@ ENV     ?= halfcheetah
 GAME    ?= breakout
 BACKEND ?= mjx
 OUTDIR  ?= runs
-# test workers (pytest-xdist); each test file stays on one worker, so its module fixtures
-# (the sweeps and runs its tests read) are built once
-TEST_WORKERS ?= 2
 
 .PHONY: install test lint format quickstart demos demos-all demos-atari acer-paper bench \
         bench-ddpg bench-acer bench-sweep bench-eval bench-physics bench-peers faithfulness sweep-paper fig2 \
@@ -24,7 +21,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
+	$(BIN)/python -m pytest
 
 lint: $(STAMP)
 	$(BIN)/ruff check jaxpre tests experiments

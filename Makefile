@@ -10,7 +10,7 @@ OUTDIR  ?= runs
 
 .PHONY: install test lint format quickstart demos demos-all demos-atari acer-paper bench \
         bench-ddpg bench-acer bench-sweep bench-eval bench-physics bench-peers faithfulness sweep-paper fig2 \
-        fig2-ablations fig2-plot fig2-cpu methods methods-cpu clean
+        fig2-ablations fig2-plot fig2-cpu fig3 fig3-cpu fig3-plot methods methods-cpu clean
 
 install: $(STAMP)
 
@@ -109,6 +109,22 @@ methods: $(STAMP)
 # (2,000 pretraining updates), into results/methods-cpu/ (projection: see the README).
 methods-cpu: $(STAMP)
 	$(BIN)/python experiments/methods.py run --scale cpu
+
+# The paper's Figure 3: ACER with and without pretraining, one run per game, arm and seed
+# (experiments/fig3.py; resumable: rerun the same command). GPU: the five games (each needs
+# data/demos/GAME.npz, `make demos-atari GAME=...`), 3 seeds, 5M frames per run. CPU:
+# Breakout, 3 seeds, 300k frames (about 15 min a run on 2 cores). fig3-plot redraws
+# results/fig3*/fig3.png and the docs/RESULTS.md tables from the committed logs.
+GAMES ?= airraid,breakout,carnival,crazyclimber,gopher
+fig3: $(STAMP)
+	$(BIN)/python experiments/fig3.py run --scale gpu --games $(GAMES)
+
+fig3-cpu: $(STAMP)
+	$(BIN)/python experiments/fig3.py run --scale cpu
+
+FIG3_ROOTS ?= results/fig3 results/fig3-cpu
+fig3-plot: $(STAMP)
+	$(BIN)/python experiments/fig3.py plot $(FIG3_ROOTS)
 
 # Benchmarks (GPU): numbers go to results/bench/.
 bench: bench-ddpg bench-sweep bench-acer bench-eval

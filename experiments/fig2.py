@@ -48,6 +48,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxpre import report
+
 TASKS = ("halfcheetah", "hopper", "walker2d")
 PRETRAIN_UPDATES = 30_000
 RESULTS_MD = Path("docs/RESULTS.md")
@@ -385,54 +387,9 @@ def load_task(task_dir: Path) -> dict | None:
 # ----------------------------------------------------------------------------- text
 
 
-def _f(x: float, nd: int = 0) -> str:
-    if x is None or not math.isfinite(x):
-        return "-"
-    return f"{x:,.{nd}f}"
-
-
-def _ci(m, lo, hi, nd=0) -> str:
-    return f"{_f(m, nd)} [{_f(lo, nd)}, {_f(hi, nd)}]"
-
-
-def _row_ci(row: dict, key: str, nd: int = 0) -> str:
-    """``key`` with its interval: ``key_mean`` or ``key``, and ``key_lo``, ``key_hi``."""
-    m = row[f"{key}_mean"] if f"{key}_mean" in row else row[key]
-    return _ci(m, row[f"{key}_lo"], row[f"{key}_hi"], nd)
-
-
-def _factor(row: dict) -> str:
-    s = ("<= " if row["factor_censored"] else "") + _row_ci(row, "factor", 2)
-    if row["boot_censored_frac"] > 0:
-        s += f" ({row['boot_censored_frac']:.0%} of resamples censored)"
-    return s
-
-
-def claim_sentence(row: dict, what: str = "pretraining") -> str:
-    """Whether the paper's claim (pretrained DDPG learns faster and ends above the baseline)
-    holds, from the intervals of the efficiency factor and of the final-return difference:
-    'Holds' (faster and higher), 'Holds in part' (faster, or higher, but not both, and not
-    lower), 'Does not hold' (slower or lower), 'Not shown' (both intervals include no effect)."""
-    f, flo, fhi = row["factor"], row["factor_lo"], row["factor_hi"]
-    d, dlo, dhi = row["diff_final"], row["diff_final_lo"], row["diff_final_hi"]
-    faster, slower = flo > 1.0, fhi < 1.0
-    higher, lower = dlo > 0.0, dhi < 0.0
-    speed = f"the efficiency factor is {f:.2f} [{flo:.2f}, {fhi:.2f}]"
-    if row["factor_censored"]:
-        speed += " (an upper bound: the pretrained mean never reached the target)"
-    ends = f"final returns differ by {d:+,.0f} [{dlo:+,.0f}, {dhi:+,.0f}]"
-    sooner = f"with {what} DDPG reaches the baseline's final return sooner ({speed})"
-    if faster and higher:
-        return f"**Holds**: {sooner} and ends higher ({ends})."
-    if faster and not lower:
-        return f"**Holds in part**: {sooner}; it does not end clearly higher ({ends})."
-    if faster and lower:
-        return f"**Does not hold**: {sooner}, but it ends lower ({ends})."
-    if slower or lower:
-        return f"**Does not hold**: {speed}, and {ends}."
-    if higher:
-        return f"**Holds in part**: with {what} DDPG ends higher ({ends}), but {speed}."
-    return f"**Not shown**: {speed} and {ends}; both intervals include no effect."
+# the formatting lives in jaxpre.report (shared with fig3.py and methods.py)
+_f, _ci, _row_ci, _factor = report.fmt, report.ci, report.row_ci, report.factor
+claim_sentence = report.claim_sentence
 
 
 def task_stats(data: dict, base: str = "baseline", arm: str = "pretrained") -> dict:
@@ -464,17 +421,7 @@ def _settings_line(info: dict, data: dict) -> str:
     )
 
 
-STATS_NOTE = (
-    "Statistics (`jaxpre.stats`): a run's final return is the mean of its evaluations over "
-    "the last 10% of its steps; AUC is the area under its return curve divided by the step "
-    "span (the curve's mean height); means over seeds with 95% percentile bootstrap "
-    "intervals (2,000 resamples). The efficiency factor is the number of simulation steps "
-    "the baseline's seed-mean curve needs to reach its own final return (the target) "
-    "divided by the number the pretrained arm's seed-mean curve needs to reach it, with a "
-    "bootstrap that resamples the seeds of each arm; a mean curve that never gets there is "
-    "censored and the factor is then an upper bound (marked <=). 'Reaching the target' "
-    "counts the single runs that get there."
-)
+STATS_NOTE = report.STATS_NOTE.format(unit="simulation steps")
 
 
 def _arm_row(label: str, n: int, row: dict, arm: str, reached: str) -> str:
@@ -519,7 +466,7 @@ def tables_markdown(root: Path, tasks=TASKS) -> str:
             f"- the paper's claim: {claim_sentence(row)}",
             "",
         ]
-        verdict = claim_sentence(row).split("**")[1]
+        verdict = report.verdict(row)
         summary.append(f"| {task} | {_factor(row)} | {_row_ci(row, 'diff_final')} | {verdict} |")
     lines += [
         "Summary:",
@@ -609,26 +556,15 @@ def write_results_md(root: Path, path: Path = RESULTS_MD, tasks=TASKS, ablations
         block += [f"### Ablations ({root}/ablations)", "", ablation_markdown(root)]
     block.append(f"<!-- END fig2 {root} -->")
     text = "\n".join(block) + "\n"
-    old = path.read_text() if path.exists() else RESULTS_HEAD
-    begin, end = f"<!-- BEGIN fig2 {root} -->", f"<!-- END fig2 {root} -->"
-    if begin in old and end in old:
-        i, j = old.index(begin), old.index(end) + len(end)
-        new = old[:i] + text.rstrip("\n") + old[j:]
-    else:
-        new = old.rstrip("\n") + "\n\n" + text
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(new)
+    report.replace_block(
+        path, f"<!-- BEGIN fig2 {root} -->", f"<!-- END fig2 {root} -->", text, RESULTS_HEAD
+    )
 
 
 # ----------------------------------------------------------------------------- plot
 
 
-def _band(curves: np.ndarray):
-    from jaxpre import stats
-
-    m = curves.mean(axis=0)
-    ci = np.array([stats.bootstrap_ci(curves[:, j]) for j in range(curves.shape[1])])
-    return m, ci[:, 0], ci[:, 1]
+_band = report.band
 
 
 def _pretrain_end(info: dict, updates: float = PRETRAIN_UPDATES) -> float | None:

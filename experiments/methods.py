@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxpre import report
+
 _HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(_HERE.parent))
 
@@ -235,12 +237,12 @@ def task_table(data: dict) -> list[str]:
         vs = stats.compare(x, c[BASELINE], c[name]) if BASELINE in c else None
         vz = stats.compare(x, c["zhang-ma"], c[name]) if "zhang-ma" in c else None
         one = vs or stats.compare(x, c[name], c[name])
-        fac = lambda r: "-" if r is None else fig2._factor(r)  # noqa: E731
-        diff = "-" if vs is None else fig2._ci(vs["diff_final"], vs["diff_final_lo"],
-                                               vs["diff_final_hi"])  # fmt: skip
+        fac = lambda r: "-" if r is None else report.factor(r)  # noqa: E731
+        diff = "-" if vs is None else report.ci(vs["diff_final"], vs["diff_final_lo"],
+                                                vs["diff_final_hi"])  # fmt: skip
         rows.append(
-            f"| {name} ({a['label']}) | {len(c[name])} | {fig2._row_ci(one, 'pre_final')} "
-            f"| {fig2._row_ci(one, 'pre_auc')} | {fac(vs) if name != BASELINE else '1'} "
+            f"| {name} ({a['label']}) | {len(c[name])} | {report.row_ci(one, 'pre_final')} "
+            f"| {report.row_ci(one, 'pre_auc')} | {fac(vs) if name != BASELINE else '1'} "
             f"| {diff if name != BASELINE else '0'} "
             f"| {fac(vz) if name != 'zhang-ma' else '1'} |"
         )
@@ -264,14 +266,7 @@ def write_results_md(root: Path, tasks, path: Path = fig2.RESULTS_MD) -> None:
     begin, end = f"<!-- BEGIN methods {root} -->", f"<!-- END methods {root} -->"
     text = "\n".join([begin, f"## Demonstration methods (`{root}`)", "",
                       tables_markdown(root, tasks), end])  # fmt: skip
-    old = path.read_text() if path.exists() else fig2.RESULTS_HEAD
-    if begin in old and end in old:
-        i, j = old.index(begin), old.index(end) + len(end)
-        new = old[:i] + text + old[j:]
-    else:
-        new = old.rstrip("\n") + "\n\n" + text + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(new)
+    report.replace_block(path, begin, end, text, fig2.RESULTS_HEAD)
 
 
 def plot_root(root: Path, tasks, results_md: Path | None = fig2.RESULTS_MD) -> list[Path]:

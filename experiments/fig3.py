@@ -1,0 +1,554 @@
+"""The paper's Figure 3: ACER with and without expert pretraining on the five Atari games
+(AirRaid, Breakout, Carnival, CrazyClimber, Gopher), one run per game, arm and seed.
+
+    python experiments/fig3.py run  --scale gpu [--games breakout,gopher] [--seeds 3]
+    python experiments/fig3.py run  --scale cpu                      # Breakout on a CPU
+    python experiments/fig3.py plot --root results/fig3 [results/fig3-cpu]
+
+ACER steps its emulators on the host (ALE), so the runs are not vmapped as Figure 2's are:
+each is one ``jaxpre.drivers.acer.train_acer`` call in this process, run in the order seed
+0 of every game and arm, then seed 1, ..., so that a run cut short leaves both arms with
+the same number of seeds. Every run checkpoints into ``--work`` (default
+``runs/fig3-<scale>``, git-ignored: a checkpoint holds the replay, 16 envs x 5,000 frames
+of 84 x 84 bytes, 0.56 GB) and, after each call, copies its ``log.csv`` and
+``manifest.json`` to ``ROOT/<game>/<arm>-s<seed>/``; a finished run gets a ``done.json``
+there and its checkpoint is deleted (``--keep-checkpoints`` keeps it). Running the same
+command again skips the finished runs and resumes the others from their checkpoints;
+``--max-minutes`` stops after the chunk that crosses the limit (a call runs at least one
+chunk; resumable the same way).
+
+Scales (``SCALES``), both the 'paper' ACER preset (16 envs, 20-step rollouts, replay ratio
+4, 5,000 frames of replay per env, entropy 0.001, lambda_Q = lambda_pi = 1; README
+"Presets"): ``gpu`` 5M frames per run and 3 seeds; ``cpu`` Breakout only (the one game with
+shipped demonstrations), 300k frames, 3 seeds. The paper gives no ACER pretraining length;
+both scales pretrain for the first 36% of the run, the share of the authors' released run
+(4M of 11M agent steps, ``jaxpre.agents.acer.AUTHORS``): 7,000 updates (about 1.8M frames)
+at ``gpu``, 420 (about 108k frames) at ``cpu``, at 5 updates per 1,280-frame iteration.
+The baseline runs without demonstrations. Demonstrations: ``data/demos/<game>.npz``
+(``make demos-atari GAME=...``).
+
+A run's curve is its ``log.csv``: per chunk, the mean raw (unclipped) return of the
+training episodes that ended in it, against emulator frames. ``plot`` reads only the
+copied files (numpy, matplotlib) and writes ``ROOT/fig3.png`` and the tables between
+markers in ``docs/RESULTS.md`` (``jaxpre.stats.compare``: final return, AUC, efficiency
+factor and the verdict, as for Figure 2).
+
+No tyro: this runs where only jax, flax, optax, ale-py and matplotlib are installed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import shutil
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+
+from jaxpre import report
+
+GAMES = ("airraid", "breakout", "carnival", "crazyclimber", "gopher")  # acer.PAPER_GAMES
+RESULTS_MD = Path("docs/RESULTS.md")
+FILES = ("log.csv", "manifest.json")  # what a run leaves in ROOT
+
+
+@dataclasses.dataclass(frozen=True)
+class Scale:
+    preset: str  # ACER preset ('paper' or 'authors')
+    total_frames: int  # per run
+    pretrain_updates: int  # of the pretrained arm
+    seeds: int
+    games: tuple[str, ...]  # the default --games
+    iterations_per_chunk: int  # one log row (one point of the curve) per chunk
+    checkpoint_every: int  # chunks between checkpoints
+    root: str
+    note: str
+
+
+SCALES = {
+    # 1,280 frames per iteration: 78 chunks of 50 iterations (64k frames) per run
+    "gpu": Scale("paper", 5_000_000, 7_000, 3, GAMES, 50, 5, "results/fig3", "GPU"),
+    # 23 chunks of 10 iterations (12,800 frames, ~35 s on 2 cores) per run
+    "cpu": Scale("paper", 300_000, 420, 3, ("breakout",), 10, 5, "results/fig3-cpu", "CPU"),
+}
+
+ARMS = (
+    {"name": "baseline", "label": "ACER", "color": "tab:blue"},
+    {"name": "pretrained", "label": "ACER + pretraining", "color": "tab:red"},
+)
+ARM_NAMES = tuple(a["name"] for a in ARMS)
+
+
+def build(game: str, scale: Scale, arm: str, total_frames: int | None = None):
+    """``(ACERConfig, ACERHyper)`` of one arm: the scale's preset and length; pretraining
+    only in the pretrained arm."""
+    from jaxpre.agents import acer
+
+    frames = scale.total_frames if total_frames is None else total_frames
+    pre = scale.pretrain_updates if arm == "pretrained" else 0
+    return acer.preset(game, scale.preset, total_frames=frames, pretrain_updates=pre)
+
+
+def _card() -> str:
+    import jax
+
+    d = jax.devices()[0]
+    return f"{d.device_kind} ({d.platform}, {len(jax.devices())} device(s))"
+
+
+def _write_json(path: Path, obj: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=str))
+    tmp.replace(path)
+
+
+def run_name(arm: str, seed: int) -> str:
+    return f"{arm}-s{seed}"
+
+
+def load_game_demos(game: str, demos_dir: Path, config):
+    from jaxpre.demos import format as demo_format
+    from jaxpre.envs import atari
+    from jaxpre.errors import UserError
+
+    path = demos_dir / f"{game}.npz"
+    if not path.exists():
+        raise UserError(
+            f"{path}: no demonstrations for {game}; record them with `make demos-atari "
+            f"GAME={game}` (an ACER expert and 10 episodes), or leave {game} out of --games"
+        )
+    d = demo_format.load(path, segment_length=config.demo_len)
+    if d.frame_stack != 4 or not d.discrete:
+        raise UserError(f"{path}: ACER needs discrete Atari demos with frame_stack=4")
+    n_act = d.metadata.get("num_actions")
+    if n_act is not None and int(n_act) != atari.num_actions(config.game):
+        raise UserError(f"{path}: {n_act} actions, {game} has {atari.num_actions(config.game)}")
+    return path, d
+
+
+def run(
+    scale: Scale,
+    root: Path,
+    work: Path,
+    games=None,
+    seeds: int | None = None,
+    total_frames: int | None = None,
+    demos_dir: Path = Path("data/demos"),
+    max_minutes: float | None = None,
+    force: bool = False,
+    keep_checkpoints: bool = False,
+    progress: bool = True,
+    config_override=None,
+) -> list[Path]:
+    """Every run of ``games`` x ARMS x ``seeds`` not finished yet, seed-major; returns the
+    run folders in ROOT that are finished. ``config_override(config) -> config`` replaces the
+    static config (tests use tiny ones)."""
+    from jaxpre.drivers.acer import train_acer
+
+    games = tuple(scale.games if games is None else games)
+    unknown = sorted(set(games) - set(GAMES))
+    if unknown:
+        raise SystemExit(f"fig3: unknown games {unknown}; the paper's are {', '.join(GAMES)}")
+    seeds = scale.seeds if seeds is None else seeds
+    if seeds < 1:
+        raise SystemExit(f"fig3: --seeds must be >= 1, got {seeds}")
+    t_start = time.perf_counter()
+    deadline = None if max_minutes is None else t_start + 60.0 * max_minutes
+    demos_of: dict = {}
+    for game in games:  # every missing demonstration file fails before any run starts
+        cfg, _ = build(game, scale, "pretrained", total_frames)
+        demos_of[game] = load_game_demos(game, demos_dir, cfg)
+    finished, started = [], False
+    for seed in range(seeds):
+        for game in games:
+            demo_path, demos = demos_of[game]
+            for arm in ARM_NAMES:
+                out = root / game / run_name(arm, seed)
+                wd = work / game / run_name(arm, seed)
+                if force:
+                    shutil.rmtree(out, ignore_errors=True)
+                    shutil.rmtree(wd, ignore_errors=True)
+                if (out / "done.json").exists():
+                    finished.append(out)
+                    continue
+                left = None if deadline is None else deadline - time.perf_counter()
+                if left is not None and left <= 0 and started:
+                    print(f"fig3: --max-minutes reached before {game} {arm} seed {seed}")
+                    return finished
+                started = True  # a call runs at least one chunk, whatever its limit
+                config, hyper = build(game, scale, arm, total_frames)
+                if config_override is not None:
+                    config = config_override(config)
+                _write_game_info(root / game, game, scale, config, hyper, demo_path, demos, seeds)
+                print(
+                    f"fig3: {game} {arm} seed {seed}: {config.total_frames:,} frames, "
+                    f"pretrain_updates {hyper.pretrain_updates:,}, on {_card()}",
+                    flush=True,
+                )
+                t0 = time.perf_counter()
+                _, rows = train_acer(
+                    config,
+                    hyper,
+                    seed=seed,
+                    demos=demos if arm == "pretrained" else None,
+                    run_dir=wd,
+                    iterations_per_chunk=scale.iterations_per_chunk,
+                    checkpoint_every=scale.checkpoint_every,
+                    progress=progress,
+                    max_wall_s=left,
+                )
+                out.mkdir(parents=True, exist_ok=True)
+                for name in FILES:
+                    if (wd / name).exists():
+                        shutil.copy2(wd / name, out / name)
+                frames = int(rows[-1]["frames"])
+                if frames >= config.num_iterations * config.frames_per_iteration:
+                    _write_json(
+                        out / "done.json",
+                        {"frames": frames, "call_wall_s": time.perf_counter() - t0,
+                         "card": _card(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")},
+                    )  # fmt: skip
+                    if not keep_checkpoints:
+                        (wd / "checkpoint.npz").unlink(missing_ok=True)
+                    finished.append(out)
+                else:
+                    print(f"fig3: {game} {arm} seed {seed} stopped at {frames:,} frames")
+                    return finished
+    return finished
+
+
+def _write_game_info(d: Path, game, scale, config, hyper, demo_path, demos, seeds) -> None:
+    """``ROOT/<game>/fig3.json``: what ``plot`` needs besides the logs (the hyperparameters
+    without ``pretrain_updates``, which is the scale's in the pretrained arm, 0 in the other)."""
+    info_path = d / "fig3.json"
+    info = json.loads(info_path.read_text()) if info_path.exists() else {}
+    info.update(
+        game=game,
+        scale=dataclasses.asdict(scale),
+        seeds=max(seeds, info.get("seeds", 0)),
+        config=dataclasses.asdict(config),
+        hyper={k: v for k, v in dataclasses.asdict(hyper).items() if k != "pretrain_updates"},
+        frames_per_iteration=config.frames_per_iteration,
+        demos={"path": str(demo_path), "episodes": int(len(demos.returns))},
+        demo_return=float(np.mean(demos.returns)),
+        card=info.get("card") or _card(),
+        command=info.get("command") or sys.argv,
+    )
+    _write_json(info_path, info)
+
+
+# ------------------------------------------------------------------------ read back
+
+
+def read_run(run_dir: Path) -> dict | None:
+    """One run's curve from its ``log.csv``: ``{"frames", "returns", "pretraining",
+    "done"}`` (arrays over chunks; NaN return where no episode ended in a chunk), or None."""
+    path = run_dir / "log.csv"
+    if not path.exists():
+        return None
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return None
+
+    def col(k):
+        return np.array([float(r[k]) if r.get(k) not in (None, "") else np.nan for r in rows])
+
+    return {
+        "frames": col("frames"),
+        "returns": col("episode_return"),
+        "pretraining": col("pretraining"),
+        "done": (run_dir / "done.json").exists(),
+    }
+
+
+def pretrain_end(run: dict, frames_per_chunk: float) -> float | None:
+    """The frame where pretraining ended: inside the first chunk whose mean ``pretraining``
+    (the share of its updates with the expert terms) is below 1, at that share of it."""
+    p = run["pretraining"]
+    if not np.any(p > 0):
+        return None
+    below = np.flatnonzero(p < 1.0)
+    if below.size == 0:
+        return None  # still pretraining at the last chunk
+    i = int(below[0])
+    start = run["frames"][i] - frames_per_chunk
+    return float(start + p[i] * frames_per_chunk)
+
+
+def load_game(game_dir: Path) -> dict | None:
+    """``{"info", "steps", "curves": {arm: [S, E]}, "complete", "n_done", "pretrain_end"}``
+    of a game folder, or None without runs. A run is kept when every arm has at least two
+    finished runs and it is finished; otherwise every run is kept. The steps are those where
+    every kept run has a return."""
+    if not game_dir.is_dir():
+        return None
+    info = {}
+    if (game_dir / "fig3.json").exists():
+        info = json.loads((game_dir / "fig3.json").read_text())
+    runs: dict[str, list] = {a: [] for a in ARM_NAMES}
+    for arm in ARM_NAMES:
+        for d in sorted(game_dir.glob(f"{arm}-s*"), key=lambda p: int(p.name.split("-s")[-1])):
+            r = read_run(d)
+            if r is not None:
+                runs[arm].append(r)
+    if not all(runs.values()):
+        return None
+    n_done = {a: sum(r["done"] for r in rs) for a, rs in runs.items()}
+    if min(n_done.values()) >= 2:
+        runs = {a: [r for r in rs if r["done"]] for a, rs in runs.items()}
+    grid = sorted(set.intersection(*(set(r["frames"]) for rs in runs.values() for r in rs)))
+    steps = np.array(grid, np.float64)
+
+    def on_grid(r):
+        col = {f: i for i, f in enumerate(r["frames"])}
+        return r["returns"][[col[s] for s in grid]]
+
+    curves = {a: np.stack([on_grid(r) for r in rs]) for a, rs in runs.items()}
+    ok = np.all([np.isfinite(c).all(axis=0) for c in curves.values()], axis=0)
+    if not ok.any():
+        return None
+    per_chunk = info.get("frames_per_iteration", 0) * info.get("scale", {}).get(
+        "iterations_per_chunk", 0
+    )
+    ends = [pretrain_end(r, per_chunk) for r in runs["pretrained"]] if per_chunk else []
+    ends = [e for e in ends if e is not None]
+    return {
+        "info": info,
+        "steps": steps[ok],
+        "curves": {a: c[:, ok] for a, c in curves.items()},
+        "complete": all(r["done"] for rs in runs.values() for r in rs)
+        and all(len(rs) >= info.get("seeds", 0) for rs in runs.values()),
+        "n_done": n_done,
+        "pretrain_end": float(np.mean(ends)) if ends else None,
+    }
+
+
+# ----------------------------------------------------------------------------- text
+
+STATS_NOTE = report.STATS_NOTE.format(unit="emulator frames").replace(
+    "mean of its evaluations", "mean of its per-chunk training returns"
+)
+
+
+def _settings_line(data: dict) -> str:
+    info, cfg, hp = data["info"], data["info"].get("config", {}), data["info"].get("hyper", {})
+    sc = info.get("scale", {})
+    last = int(data["steps"][-1]) if data["steps"].size else 0
+    end = data["pretrain_end"]
+    n = {a: len(c) for a, c in data["curves"].items()}
+    done = "" if data["complete"] else " **Partial: runs cut short or still to run.**"
+    episodes = info.get("demos", {}).get("episodes", "?")
+    return (
+        f"{sc.get('preset', '?')} preset: {cfg.get('num_envs', '?')} envs, "
+        f"{cfg.get('rollout_len', '?')}-step rollouts, replay ratio {cfg.get('replay_ratio', '?')}"
+        f", {cfg.get('replay_frames_per_env', 0):,} frames of replay per env, entropy "
+        f"{hp.get('entropy_cost', float('nan')):g}, lambda_Q {hp.get('lambda_q', float('nan')):g}"
+        f", lambda_pi {hp.get('lambda_pi', float('nan')):g}, trust region on "
+        f"{cfg.get('trust_region_on', '?')}; pretraining {sc.get('pretrain_updates', 0):,}"
+        f" updates (ended near frame {report.fmt(end)}); {n['baseline']} and "
+        f"{n['pretrained']} seeds ({data['n_done']['baseline']} and "
+        f"{data['n_done']['pretrained']} finished); curves up to {last:,} of "
+        f"{sc.get('total_frames', 0):,} frames; the training episodes' raw return per chunk of "
+        f"{sc.get('iterations_per_chunk', '?')} iterations; demonstrations' mean return "
+        f"{info.get('demo_return', float('nan')):,.1f} ({episodes} episodes); device: "
+        f"{info.get('card', '?')}.{done}"
+    )
+
+
+def tables_markdown(root: Path, games=GAMES) -> str:
+    from jaxpre import stats
+
+    lines = [
+        f"Figure: [`{root}/fig3.png`](../{root}/fig3.png); curves: "
+        f"`{root}/<game>/<arm>-s<seed>/log.csv`.",
+        "",
+    ]
+    summary = []
+    for game in games:
+        data = load_game(root / game)
+        lines += [f"### {game}", ""]
+        if data is None:
+            lines += ["Not yet run.", ""]
+            summary.append(f"| {game} | not yet run | not yet run | not yet run |")
+            continue
+        row = stats.compare(data["steps"], data["curves"]["baseline"], data["curves"]["pretrained"])
+        pre_at = report.fmt(row["pre_steps"]) if math.isfinite(row["pre_steps"]) else "never"
+        claim = report.claim_sentence(row, agent="ACER")
+        lines += [
+            _settings_line(data),
+            "",
+            "| arm | seeds | final return [95% CI] | AUC [95% CI] | runs reaching the target |",
+            "|---|---|---|---|---|",
+        ]
+        for arm, key in (("baseline", "base"), ("pretrained", "pre")):
+            label = next(a["label"] for a in ARMS if a["name"] == arm)
+            lines.append(
+                f"| {label} | {row[f'n_{key}']} | {report.row_ci(row, f'{key}_final', 1)} | "
+                f"{report.row_ci(row, f'{key}_auc', 1)} | {row[f'{key}_reached_frac']:.0%} |"
+            )
+        lines += [
+            "",
+            f"- efficiency factor: {report.factor(row)}; target {report.fmt(row['target'], 1)}, "
+            f"reached by the baseline's mean at {report.fmt(row['base_steps'])} frames and by "
+            f"the pretrained mean at {pre_at}",
+            f"- final return, pretrained - baseline: {report.row_ci(row, 'diff_final', 1)}; "
+            f"AUC: {report.row_ci(row, 'diff_auc', 1)}",
+            f"- the paper's claim: {claim}",
+            "",
+        ]
+        summary.append(
+            f"| {game} | {report.factor(row)} | {report.row_ci(row, 'diff_final', 1)} | "
+            f"{report.verdict(row)} |"
+        )
+    lines += [
+        "Summary:",
+        "",
+        "| game | efficiency factor [95% CI] | final return difference [95% CI] | "
+        "the paper's claim |",
+        "|---|---|---|---|",
+        *summary,
+        "",
+        *textwrap.wrap(STATS_NOTE, 92),
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def write_results_md(root: Path, path: Path = RESULTS_MD, games=GAMES) -> None:
+    title = {
+        "results/fig3": "Figure 3 at the GPU scale (`make fig3`)",
+        "results/fig3-cpu": "Figure 3, CPU version (`make fig3-cpu`)",
+    }.get(str(root), f"Figure 3: `{root}`")
+    begin, end = f"<!-- BEGIN fig3 {root} -->", f"<!-- END fig3 {root} -->"
+    text = "\n".join([begin, f"## {title}", "", tables_markdown(root, games), end])
+    report.replace_block(path, begin, end, text, "# Results\n")
+
+
+# ----------------------------------------------------------------------------- plot
+
+
+def plot_root(root: Path, games=None) -> Path:
+    """``ROOT/fig3.png``: a panel per game (the five, or ``games``), mean and 95% band over
+    seeds per arm, pretraining's end and the demonstrations' return."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    games = tuple(GAMES if games is None else games)
+    fig, axes = plt.subplots(1, len(games), figsize=(4.2 * len(games), 3.8), squeeze=False)
+    for ax, game in zip(axes[0], games, strict=True):
+        data = load_game(root / game)
+        ax.set_title(game)
+        if data is None:
+            ax.text(0.5, 0.5, "not run", ha="center", va="center", transform=ax.transAxes)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            continue
+        x = data["steps"]
+        for a in ARMS:
+            c = data["curves"][a["name"]]
+            m, lo, hi = report.band(c)
+            ax.plot(x, m, color=a["color"], lw=1.5, label=f"{a['label']} (n={len(c)})")
+            ax.fill_between(x, lo, hi, color=a["color"], alpha=0.2, lw=0)
+        if data["pretrain_end"] is not None:
+            ax.axvline(data["pretrain_end"], color="black", ls="--", lw=1, label="pretraining ends")
+        if "demo_return" in data["info"]:
+            ax.axhline(
+                data["info"]["demo_return"], color="saddlebrown", ls="--", lw=1,
+                label="demonstrations",
+            )  # fmt: skip
+        if not data["complete"]:
+            ax.set_title(f"{game} (partial)")
+        ax.set_xlabel("emulator frames")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("training episode return")
+    handles = {}
+    for ax in axes[0]:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(lab.split(" (n=")[0], h)
+    if handles:
+        fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=len(handles))
+    fig.suptitle(
+        f"ACER with and without pretraining, mean and 95% bootstrap band over seeds ({root})",
+        fontsize=10,
+    )
+    fig.tight_layout(rect=(0, 0.1, 1, 0.94))
+    root.mkdir(parents=True, exist_ok=True)
+    out = root / "fig3.png"
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+# ------------------------------------------------------------------------------ CLI
+
+
+def _games(s: str | None):
+    return None if s is None else tuple(g.strip() for g in s.split(",") if g.strip())
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(prog="experiments/fig3.py", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run (or resume) the comparison")
+    r.add_argument("--scale", choices=sorted(SCALES), default="gpu")
+    r.add_argument("--games", help="comma-separated (default: the scale's)")
+    r.add_argument("--seeds", type=int, help="seeds per arm (default: the scale's)")
+    r.add_argument("--total-frames", type=int, help="frames per run (default: the scale's)")
+    r.add_argument("--root", type=Path, help="results folder (default: the scale's)")
+    r.add_argument("--work", type=Path, help="checkpoints (default: runs/fig3-SCALE)")
+    r.add_argument("--demos-dir", type=Path, default=Path("data/demos"))
+    r.add_argument("--max-minutes", type=float, help="stop after the chunk crossing this")
+    r.add_argument("--force", action="store_true", help="rerun finished runs from the start")
+    r.add_argument("--keep-checkpoints", action="store_true")
+    r.add_argument("--no-progress", action="store_true")
+    r.add_argument("--no-plot", action="store_true", help="skip the figure and tables")
+    q = sub.add_parser("plot", help="figure and docs/RESULTS.md tables from the logs")
+    q.add_argument("roots", type=Path, nargs="*", default=[Path(SCALES["gpu"].root)])
+    q.add_argument("--games", help="comma-separated (default: the five)")
+    q.add_argument("--results-md", type=Path, default=RESULTS_MD)
+    a = p.parse_args(argv)
+    if a.cmd == "run":
+        scale = SCALES[a.scale]
+        if a.max_minutes is not None and a.max_minutes <= 0:
+            p.error(f"--max-minutes must be > 0, got {a.max_minutes}")
+        if a.total_frames is not None and a.total_frames < 1:
+            p.error(f"--total-frames must be >= 1, got {a.total_frames}")
+        root = a.root or Path(scale.root)
+        run(
+            scale,
+            root,
+            a.work or Path(f"runs/fig3-{a.scale}"),
+            games=_games(a.games),
+            seeds=a.seeds,
+            total_frames=a.total_frames,
+            demos_dir=a.demos_dir,
+            max_minutes=a.max_minutes,
+            force=a.force,
+            keep_checkpoints=a.keep_checkpoints,
+            progress=not a.no_progress,
+        )
+        if not a.no_plot:
+            games = _games(a.games) or scale.games
+            print(plot_root(root, games))
+            write_results_md(root, games=games)
+    else:
+        for root in a.roots:
+            if not root.is_dir():
+                print(f"{root}: no runs yet, skipped")
+                continue
+            games = _games(a.games)
+            print(plot_root(root, games))
+            write_results_md(root, a.results_md, games=games or GAMES)
+
+
+if __name__ == "__main__":
+    main()

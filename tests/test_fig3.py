@@ -1,0 +1,143 @@
+"""experiments/fig3.py: the figure and tables from logs written by hand (the hand-computed
+example of test_stats), and a tiny Breakout comparison run, cut, resumed and skipped."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def fig3():
+    spec = importlib.util.spec_from_file_location("fig3", ROOT / "experiments" / "fig3.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["fig3"] = mod  # dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+CHUNK = 1000  # frames per chunk in the hand-written logs
+STEPS = [1000, 2000, 3000, 4000, 5000]
+BASE = [[0.0, 2.0, 4.0, 6.0, 8.0], [0.0, 0.0, 2.0, 4.0, 6.0]]
+PRE = [[8.0, 8.0, 8.0, 8.0, 8.0], [4.0, 6.0, 8.0, 8.0, 8.0]]
+PRETRAINING = [1.0, 0.25, 0.0, 0.0, 0.0]  # ends a quarter into the second chunk: frame 1250
+
+
+def _write_run(d: Path, returns, pretraining, done=True):
+    d.mkdir(parents=True)
+    with open(d / "log.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["chunk", "frames", "episode_return", "pretraining"])
+        w.writeheader()
+        for c, (st, r, p) in enumerate(zip(STEPS, returns, pretraining, strict=False)):
+            w.writerow({"chunk": c, "frames": st, "pretraining": p,
+                        "episode_return": "" if np.isnan(r) else r})  # fmt: skip
+    if done:
+        (d / "done.json").write_text("{}")
+
+
+def _write_game(fig3, d: Path, base, pre, done=True):
+    for s, r in enumerate(base):
+        _write_run(d / f"baseline-s{s}", r, [0.0] * 5, done)
+    for s, r in enumerate(pre):
+        _write_run(d / f"pretrained-s{s}", r, PRETRAINING, done)
+    info = {"seeds": len(base), "demo_return": 25.5, "frames_per_iteration": CHUNK // 10,
+            "scale": {**dataclasses.asdict(fig3.SCALES["cpu"]), "iterations_per_chunk": 10},
+            "hyper": {"entropy_cost": 0.001, "lambda_q": 1.0, "lambda_pi": 1.0}}  # fmt: skip
+    (d / "fig3.json").write_text(json.dumps(info))
+
+
+def test_tables_and_figure_from_logs(fig3, tmp_path):
+    root = tmp_path / "fig3"
+    _write_game(fig3, root / "breakout", BASE, PRE)
+    # a third pretrained seed, cut after 3 chunks: dropped, as both arms have 2 finished
+    _write_run(root / "breakout" / "pretrained-s2", [0.0, 0.0, 0.0], PRETRAINING, done=False)
+    # gopher: only partial runs, one chunk without an ended episode
+    gap = [list(r) for r in PRE]
+    gap[0][1] = float("nan")
+    _write_game(fig3, root / "gopher", BASE, gap, done=False)
+
+    data = fig3.load_game(root / "breakout")
+    assert data["steps"].tolist() == STEPS and data["complete"]
+    np.testing.assert_array_equal(data["curves"]["pretrained"], PRE)
+    assert data["n_done"] == {"baseline": 2, "pretrained": 2}
+    assert data["pretrain_end"] == pytest.approx(1250.0)
+    gop = fig3.load_game(root / "gopher")
+    assert gop["steps"].tolist() == [1000, 3000, 4000, 5000] and not gop["complete"]
+    assert fig3.load_game(root / "carnival") is None
+
+    md = tmp_path / "RESULTS.md"
+    md.write_text("# kept header\n\nhand-written text\n")
+    fig3.write_results_md(root, md)
+    text = md.read_text()
+    assert text.startswith("# kept header\n\nhand-written text\n")
+    # test_stats' hand-computed example: factor 2.5 [5/3, 5], final 7 vs 8
+    assert "| ACER | 2 | 7.0 [6.0, 8.0] |" in text
+    assert "efficiency factor: 2.50 [1.67, 5.00]" in text
+    assert "final return, pretrained - baseline: 1.0 [0.0, 2.0]" in text
+    assert "**Holds in part**: with pretraining ACER reaches" in text
+    assert "### carnival\n\nNot yet run." in text and "| carnival | not yet run |" in text
+    assert "ended near frame 1,250" in text and "Partial" in text  # gopher is cut
+    fig3.write_results_md(root, md)  # regenerated in place, not appended
+    assert md.read_text().count(f"<!-- BEGIN fig3 {root} -->") == 1
+
+    out = fig3.plot_root(root)
+    assert out == root / "fig3.png" and out.stat().st_size > 10_000
+
+
+def test_missing_demonstrations_fail_before_any_run(fig3, tmp_path):
+    from jaxpre.errors import UserError
+
+    with pytest.raises(UserError, match="make demos-atari GAME=gopher"):
+        fig3.run(fig3.SCALES["cpu"], tmp_path / "r", tmp_path / "w", games=("breakout", "gopher"))
+    assert not (tmp_path / "r").exists()
+    with pytest.raises(SystemExit, match="unknown games"):
+        fig3.run(fig3.SCALES["cpu"], tmp_path / "r", tmp_path / "w", games=("pong",))
+
+
+def _tiny(config):
+    """test_acer's tiny ACER: 2 envs x 5-step rollouts (40 frames per iteration)."""
+    return dataclasses.replace(
+        config, num_envs=2, rollout_len=5, replay_frames_per_env=24, replay_ratio=2.0,
+        hidden=32, env_threads=1, max_episode_frames=240, fused_env=False, demo_len=4,
+        demo_batch=2,
+    )  # fmt: skip
+
+
+def test_a_tiny_comparison_is_cut_resumed_and_skipped(fig3, tmp_path):
+    scale = dataclasses.replace(
+        fig3.SCALES["cpu"], total_frames=240, pretrain_updates=8, seeds=1,
+        iterations_per_chunk=2, checkpoint_every=1,
+    )  # fmt: skip
+    root, work = tmp_path / "fig3", tmp_path / "work"
+    kw = dict(config_override=_tiny, progress=False)
+    # a limit already crossed: one chunk of the first run, then the call stops
+    assert fig3.run(scale, root, work, max_minutes=1e-9, **kw) == []
+    cut = root / "breakout" / "baseline-s0"
+    assert (cut / "log.csv").exists() and not (cut / "done.json").exists()
+    assert (work / "breakout" / "baseline-s0" / "checkpoint.npz").exists()
+    assert not (root / "breakout" / "pretrained-s0").exists()
+    # again: the first run resumes and finishes, then the second runs
+    done = fig3.run(scale, root, work, **kw)
+    assert done == [cut, root / "breakout" / "pretrained-s0"]
+    for d in done:
+        run = fig3.read_run(d)
+        assert run["done"] and run["frames"].tolist() == [80.0, 160.0, 240.0]
+        assert not (work / "breakout" / d.name / "checkpoint.npz").exists()
+    pre = fig3.read_run(root / "breakout" / "pretrained-s0")
+    assert pre["pretraining"][0] > 0.0 and pre["pretraining"][-1] == 0.0
+    assert np.all(fig3.read_run(cut)["pretraining"] == 0.0)
+    info = json.loads((root / "breakout" / "fig3.json").read_text())
+    assert info["demo_return"] == pytest.approx(25.5) and info["config"]["num_envs"] == 2
+    # a third call finds both finished and runs nothing
+    before = (cut / "log.csv").read_text()
+    assert fig3.run(scale, root, work, **kw) == done
+    assert (cut / "log.csv").read_text() == before

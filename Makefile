@@ -9,7 +9,7 @@ BACKEND ?= mjx
 OUTDIR  ?= runs
 
 .PHONY: install test lint format quickstart demos demos-all demos-atari acer-paper bench \
-        bench-ddpg bench-acer bench-sweep bench-eval bench-physics bench-peers faithfulness sweep-paper fig2 \
+        bench-ddpg bench-acer bench-acer-layout bench-sweep bench-eval bench-physics bench-peers faithfulness sweep-paper fig2 \
         fig2-ablations fig2-plot fig2-cpu fig3 fig3-cpu fig3-plot methods methods-cpu clean
 
 install: $(STAMP)
@@ -160,7 +160,12 @@ faithfulness: $(STAMP)
 	$(BIN)/python experiments/faithfulness.py --candidates brax,fast,fast-iter,fast-ls,1/1
 
 bench-acer: $(STAMP)
-	$(BIN)/python experiments/bench_acer.py --num-envs 16,32 --iterations 20
+	$(BIN)/python experiments/bench_acer.py --num-envs 16,32 --iterations 50
+
+# Several ACER runs on one machine at once (one process each): aggregate frames/s against
+# raw ALE, for choosing `experiments/fig3.py run --jobs N`.
+bench-acer-layout: $(STAMP)
+	$(BIN)/python experiments/bench_acer.py --processes 1,2,4,8 --num-envs 16 --modes raw,fused
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -8,13 +8,25 @@ jitted scan), ``xla-act`` (jitted acting, updates dispatched from the host) and 
 (host env loop). The ratio of each to the raw speed is
 the figure of merit: the emulator is the physical limit. Writes results/bench/acer-<card>.json.
 
-    python experiments/bench_acer.py [--num-envs 16,32] [--iterations 20] [--game breakout]
+    python experiments/bench_acer.py [--num-envs 16,32] [--iterations 50] [--game breakout]
+    python experiments/bench_acer.py --processes 1,2,4,8 --num-envs 16 --modes raw,fused
+
+``--processes``: the layout of several runs on one machine (ACER's emulators step on the
+host, one batch at a time, so one run leaves most of a 16-core machine idle). For each
+count P, P processes at once, each one env batch (raw ALE or one ACER run in a mode); they
+start together and each times its own work (for ACER the chunk after the compiling one);
+the aggregate env steps/s is the sum of theirs, next to P times the one-process raw ALE
+rate, with how much the timed windows overlap (1: all side by side).
+A GPU's memory is split between them (``XLA_PYTHON_CLIENT_MEM_FRACTION`` = 0.9 / P).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -40,14 +52,63 @@ def raw_ale(game: str, num_envs: int, steps: int) -> float:
     return steps * num_envs / dt
 
 
+def _worker(mode: str, num_envs: int, iterations: int, game: str, barrier: Path, n: int):
+    """One process of a ``--processes`` layout: wait until all ``n`` have started, then
+    measure (``raw_ale``, or ``acer_driver.bench``: a compiling chunk, then the timed one).
+    Prints one JSON line: the rate and the timed window (its end, and its length from the
+    rate)."""
+    barrier.mkdir(parents=True, exist_ok=True)
+    (barrier / f"ready-{os.getpid()}").touch()
+    while len(list(barrier.glob("ready-*"))) < n:
+        time.sleep(0.05)
+    if mode == "raw":
+        steps = 500 * num_envs
+        rate = raw_ale(game, num_envs, 500)
+    else:
+        r = acer_driver.bench(num_envs, iterations, mode=mode)
+        steps = iterations * 20 * num_envs  # bench's rollouts are 20 steps
+        rate = r["env_steps_per_s"]
+    t1 = time.time()
+    print(json.dumps({"env_steps_per_s": rate, "t0": t1 - steps / rate, "t1": t1}), flush=True)
+
+
+def layout(mode: str, procs: int, num_envs: int, iterations: int, game: str, tmp: Path):
+    """``procs`` workers at once; returns their summed rate and how much their timed
+    windows overlap (the intersection over the longest window: 1 when they all ran
+    side by side)."""
+    barrier = tmp / f"barrier-{mode}-{procs}-{num_envs}-{time.time_ns()}"
+    env = dict(os.environ, XLA_PYTHON_CLIENT_MEM_FRACTION=f"{0.9 / procs:.3f}")
+    cmd = [sys.executable, __file__, "--worker", mode, "--num-envs", str(num_envs),
+           "--iterations", str(iterations), "--game", game, "--barrier", str(barrier),
+           "--processes", str(procs)]  # fmt: skip
+    ps = [subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, text=True) for _ in range(procs)]
+    outs = [json.loads(pr.communicate()[0].strip().splitlines()[-1]) for pr in ps]
+    if any(pr.returncode for pr in ps):
+        raise RuntimeError(f"a {mode} worker failed: {[pr.returncode for pr in ps]}")
+    rates = [o["env_steps_per_s"] for o in outs]
+    inter = min(o["t1"] for o in outs) - max(o["t0"] for o in outs)
+    longest = max(o["t1"] - o["t0"] for o in outs)
+    return {"mode": mode, "processes": procs, "num_envs": num_envs,
+            "env_steps_per_s": sum(rates), "per_process": rates,
+            "overlap": max(0.0, inter) / longest}  # fmt: skip
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--num-envs", default="16", help="comma-separated env counts")
-    p.add_argument("--iterations", type=int, default=20)
+    p.add_argument("--iterations", type=int, default=50, help="per timed chunk, as training")
     p.add_argument("--game", default="breakout")
-    p.add_argument("--modes", default="fused,xla-act,host")
+    p.add_argument("--modes", default="fused,xla-act,host", help="ACER modes (and 'raw')")
+    p.add_argument("--processes", default=None, help="comma-separated process counts")
     p.add_argument("--out", default=None)
+    p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--barrier", type=Path, default=None, help=argparse.SUPPRESS)
     a = p.parse_args()
+    if a.worker:
+        return _worker(a.worker, int(a.num_envs), a.iterations, a.game, a.barrier,
+                       int(a.processes))  # fmt: skip
+    if a.processes:
+        return main_layout(a)
     dev = device_info()
     out = Path(a.out or f"results/bench/acer-{dev['kind'].replace(' ', '-')}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -75,6 +136,36 @@ def main():
                 f"{r['first_chunk_s']:.0f} s",
                 flush=True,
             )
+    print(f"wrote {out}")
+
+
+def main_layout(a) -> None:
+    import tempfile
+
+    dev = device_info()
+    out = Path(a.out or f"results/bench/acer-layout-{dev['kind'].replace(' ', '-')}.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    report = {"device": dev, "git_revision": git_revision(), "command": " ".join(sys.argv),
+              "game": a.game, "results": []}  # fmt: skip
+    procs = [int(x) for x in a.processes.split(",")]
+    if min(procs) < 1:
+        raise SystemExit(f"--processes must be >= 1, got {a.processes}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in (int(x) for x in a.num_envs.split(",")):
+            one_raw = raw_ale(a.game, n, 500)
+            for mode in a.modes.split(","):
+                for k in procs:
+                    r = layout(mode, k, n, a.iterations, a.game, Path(tmp))
+                    r["raw_ale_one_process"] = one_raw
+                    r["ratio_to_k_raw"] = r["env_steps_per_s"] / (k * one_raw)
+                    report["results"].append(r)
+                    out.write_text(json.dumps(report, indent=2))  # a cut run keeps the rest
+                    print(
+                        f"{mode:8s} {k:2d} x {n} envs: {r['env_steps_per_s']:9,.0f} env steps/s "
+                        f"in all ({4 * r['env_steps_per_s']:10,.0f} frames/s), "
+                        f"{r['ratio_to_k_raw']:.2f} of {k} x raw ALE, overlap {r['overlap']:.2f}",
+                        flush=True,
+                    )
     print(f"wrote {out}")
 
 

@@ -43,6 +43,7 @@ import csv
 import dataclasses
 import json
 import math
+import os
 import shutil
 import sys
 import textwrap
@@ -104,7 +105,7 @@ def _card() -> str:
 
 def _write_json(path: Path, obj: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")  # several worker processes may write
     tmp.write_text(json.dumps(obj, indent=2, default=str))
     tmp.replace(path)
 
@@ -133,6 +134,70 @@ def load_game_demos(game: str, demos_dir: Path, config):
     return path, d
 
 
+def run_one(
+    scale: Scale,
+    root: Path,
+    work: Path,
+    game: str,
+    arm: str,
+    seed: int,
+    seeds: int,
+    total_frames: int | None = None,
+    demos_dir: Path = Path("data/demos"),
+    deadline: float | None = None,
+    keep_checkpoints: bool = False,
+    progress: bool = True,
+    config_overrides: dict | None = None,
+) -> bool:
+    """One run, from the start or from its checkpoint, until it finishes or the chunk that
+    crosses ``deadline`` (``time.time()``) ends; copies its log to ``ROOT/<game>/<arm>-s<seed>``.
+    True when it finished. ``config_overrides``: ACERConfig fields to replace (tests use
+    tiny ones). Runs in this process or in a worker of :func:`run`."""
+    from jaxpre.drivers.acer import train_acer
+
+    out = root / game / run_name(arm, seed)
+    wd = work / game / run_name(arm, seed)
+    config, hyper = build(game, scale, arm, total_frames)
+    if config_overrides:
+        config = dataclasses.replace(config, **config_overrides)
+    demo_path, demos = load_game_demos(game, demos_dir, config)
+    _write_game_info(root / game, game, scale, config, hyper, demo_path, demos, seeds)
+    print(
+        f"fig3: {game} {arm} seed {seed}: {config.total_frames:,} frames, "
+        f"pretrain_updates {hyper.pretrain_updates:,}, on {_card()}",
+        flush=True,
+    )
+    t0 = time.perf_counter()
+    _, rows = train_acer(
+        config,
+        hyper,
+        seed=seed,
+        demos=demos if arm == "pretrained" else None,
+        run_dir=wd,
+        iterations_per_chunk=scale.iterations_per_chunk,
+        checkpoint_every=scale.checkpoint_every,
+        progress=progress,
+        max_wall_s=None if deadline is None else deadline - time.time(),
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    for name in FILES:
+        if (wd / name).exists():
+            shutil.copy2(wd / name, out / name)
+    frames = int(rows[-1]["frames"])
+    if frames < config.num_iterations * config.frames_per_iteration:
+        print(f"fig3: {game} {arm} seed {seed} stopped at {frames:,} frames", flush=True)
+        return False
+    _write_json(
+        out / "done.json",
+        {"frames": frames, "call_wall_s": time.perf_counter() - t0, "card": _card(),
+         "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")},
+    )  # fmt: skip
+    if not keep_checkpoints:
+        (wd / "checkpoint.npz").unlink(missing_ok=True)
+    print(f"fig3: {game} {arm} seed {seed} finished", flush=True)
+    return True
+
+
 def run(
     scale: Scale,
     root: Path,
@@ -145,83 +210,69 @@ def run(
     force: bool = False,
     keep_checkpoints: bool = False,
     progress: bool = True,
-    config_override=None,
+    config_overrides: dict | None = None,
+    jobs: int = 1,
 ) -> list[Path]:
-    """Every run of ``games`` x ARMS x ``seeds`` not finished yet, seed-major; returns the
-    run folders in ROOT that are finished. ``config_override(config) -> config`` replaces the
-    static config (tests use tiny ones)."""
-    from jaxpre.drivers.acer import train_acer
+    """Every run of ``games`` x ARMS x ``seeds`` not finished yet, seed-major (:func:`run_one`
+    each); returns the run folders in ROOT that are finished.
 
+    ``jobs`` > 1 runs that many at once, each in its own process (spawned: JAX does not
+    survive a fork), taking the runs in the same order; the emulators of one run use the
+    host's cores one batch at a time, so a machine with many cores runs several (measure
+    the layout with ``bench_acer.py --processes``). Each process then gets 1/``jobs`` of a
+    GPU's memory (``XLA_PYTHON_CLIENT_MEM_FRACTION``, unless it is set) and this one never
+    touches the device. A call always starts its first ``jobs`` runs, whatever
+    ``max_minutes``; later ones start only before it."""
     games = tuple(scale.games if games is None else games)
     unknown = sorted(set(games) - set(GAMES))
     if unknown:
         raise SystemExit(f"fig3: unknown games {unknown}; the paper's are {', '.join(GAMES)}")
     seeds = scale.seeds if seeds is None else seeds
-    if seeds < 1:
-        raise SystemExit(f"fig3: --seeds must be >= 1, got {seeds}")
-    t_start = time.perf_counter()
-    deadline = None if max_minutes is None else t_start + 60.0 * max_minutes
-    demos_of: dict = {}
+    if seeds < 1 or jobs < 1:
+        raise SystemExit(f"fig3: --seeds and --jobs must be >= 1, got {seeds} and {jobs}")
+    deadline = None if max_minutes is None else time.time() + 60.0 * max_minutes
     for game in games:  # every missing demonstration file fails before any run starts
         cfg, _ = build(game, scale, "pretrained", total_frames)
-        demos_of[game] = load_game_demos(game, demos_dir, cfg)
-    finished, started = [], False
-    for seed in range(seeds):
-        for game in games:
-            demo_path, demos = demos_of[game]
-            for arm in ARM_NAMES:
-                out = root / game / run_name(arm, seed)
-                wd = work / game / run_name(arm, seed)
-                if force:
-                    shutil.rmtree(out, ignore_errors=True)
-                    shutil.rmtree(wd, ignore_errors=True)
-                if (out / "done.json").exists():
-                    finished.append(out)
-                    continue
-                left = None if deadline is None else deadline - time.perf_counter()
-                if left is not None and left <= 0 and started:
-                    print(f"fig3: --max-minutes reached before {game} {arm} seed {seed}")
-                    return finished
-                started = True  # a call runs at least one chunk, whatever its limit
-                config, hyper = build(game, scale, arm, total_frames)
-                if config_override is not None:
-                    config = config_override(config)
-                _write_game_info(root / game, game, scale, config, hyper, demo_path, demos, seeds)
-                print(
-                    f"fig3: {game} {arm} seed {seed}: {config.total_frames:,} frames, "
-                    f"pretrain_updates {hyper.pretrain_updates:,}, on {_card()}",
-                    flush=True,
-                )
-                t0 = time.perf_counter()
-                _, rows = train_acer(
-                    config,
-                    hyper,
-                    seed=seed,
-                    demos=demos if arm == "pretrained" else None,
-                    run_dir=wd,
-                    iterations_per_chunk=scale.iterations_per_chunk,
-                    checkpoint_every=scale.checkpoint_every,
-                    progress=progress,
-                    max_wall_s=left,
-                )
-                out.mkdir(parents=True, exist_ok=True)
-                for name in FILES:
-                    if (wd / name).exists():
-                        shutil.copy2(wd / name, out / name)
-                frames = int(rows[-1]["frames"])
-                if frames >= config.num_iterations * config.frames_per_iteration:
-                    _write_json(
-                        out / "done.json",
-                        {"frames": frames, "call_wall_s": time.perf_counter() - t0,
-                         "card": _card(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")},
-                    )  # fmt: skip
-                    if not keep_checkpoints:
-                        (wd / "checkpoint.npz").unlink(missing_ok=True)
-                    finished.append(out)
-                else:
-                    print(f"fig3: {game} {arm} seed {seed} stopped at {frames:,} frames")
-                    return finished
-    return finished
+        load_game_demos(game, demos_dir, cfg)
+    order = [(game, arm, seed) for seed in range(seeds) for game in games for arm in ARM_NAMES]
+    if force:
+        for game, arm, seed in order:
+            shutil.rmtree(root / game / run_name(arm, seed), ignore_errors=True)
+            shutil.rmtree(work / game / run_name(arm, seed), ignore_errors=True)
+    finished = [root / g / run_name(a, s) for g, a, s in order]
+    pending = [r for r, d in zip(order, finished, strict=True) if not (d / "done.json").exists()]
+    kw = dict(seeds=seeds, total_frames=total_frames, demos_dir=demos_dir, deadline=deadline,
+              keep_checkpoints=keep_checkpoints, config_overrides=config_overrides)  # fmt: skip
+    if jobs == 1:
+        for i, (game, arm, seed) in enumerate(pending):
+            if i > 0 and deadline is not None and time.time() >= deadline:
+                print(f"fig3: --max-minutes reached before {game} {arm} seed {seed}")
+                break
+            if not run_one(scale, root, work, game, arm, seed, progress=progress, **kw):
+                break
+    else:
+        import concurrent.futures
+        import multiprocessing
+
+        os.environ.setdefault("XLA_PYTHON_CLIENT_MEM_FRACTION", f"{0.9 / jobs:.3f}")
+        here = str(Path(__file__).resolve().parent)
+        if __name__ != "__main__" and here not in sys.path:
+            sys.path.insert(0, here)  # a spawned worker imports this module by its name
+        ctx = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
+            futures = [
+                pool.submit(_run_in_worker, i < jobs, scale, root, work, g, a, s, kw)
+                for i, (g, a, s) in enumerate(pending)
+            ]
+            for f in futures:
+                f.result()  # a failed run raises here, after the others
+    return [d for d in finished if (d / "done.json").exists()]
+
+
+def _run_in_worker(first: bool, scale, root, work, game, arm, seed, kw) -> bool:
+    if not first and kw["deadline"] is not None and time.time() >= kw["deadline"]:
+        return False
+    return run_one(scale, root, work, game, arm, seed, progress=False, **kw)
 
 
 def _write_game_info(d: Path, game, scale, config, hyper, demo_path, demos, seeds) -> None:
@@ -509,6 +560,7 @@ def main(argv=None) -> None:
     r.add_argument("--max-minutes", type=float, help="stop after the chunk crossing this")
     r.add_argument("--force", action="store_true", help="rerun finished runs from the start")
     r.add_argument("--keep-checkpoints", action="store_true")
+    r.add_argument("--jobs", type=int, default=1, help="runs at once, one process each")
     r.add_argument("--no-progress", action="store_true")
     r.add_argument("--no-plot", action="store_true", help="skip the figure and tables")
     q = sub.add_parser("plot", help="figure and docs/RESULTS.md tables from the logs")
@@ -535,6 +587,7 @@ def main(argv=None) -> None:
             force=a.force,
             keep_checkpoints=a.keep_checkpoints,
             progress=not a.no_progress,
+            jobs=a.jobs,
         )
         if not a.no_plot:
             games = _games(a.games) or scale.games

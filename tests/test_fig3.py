@@ -103,13 +103,19 @@ def test_missing_demonstrations_fail_before_any_run(fig3, tmp_path):
         fig3.run(fig3.SCALES["cpu"], tmp_path / "r", tmp_path / "w", games=("pong",))
 
 
-def _tiny(config):
-    """test_acer's tiny ACER: 2 envs x 5-step rollouts (40 frames per iteration)."""
-    return dataclasses.replace(
-        config, num_envs=2, rollout_len=5, replay_frames_per_env=24, replay_ratio=2.0,
-        hidden=32, env_threads=1, max_episode_frames=240, fused_env=False, demo_len=4,
-        demo_batch=2,
-    )  # fmt: skip
+# test_acer's tiny ACER: 2 envs x 5-step rollouts (40 frames per iteration)
+TINY = dict(
+    num_envs=2,
+    rollout_len=5,
+    replay_frames_per_env=24,
+    replay_ratio=2.0,
+    hidden=32,
+    env_threads=1,
+    max_episode_frames=240,
+    fused_env=False,
+    demo_len=4,
+    demo_batch=2,
+)
 
 
 def test_a_tiny_comparison_is_cut_resumed_and_skipped(fig3, tmp_path):
@@ -118,15 +124,15 @@ def test_a_tiny_comparison_is_cut_resumed_and_skipped(fig3, tmp_path):
         iterations_per_chunk=2, checkpoint_every=1,
     )  # fmt: skip
     root, work = tmp_path / "fig3", tmp_path / "work"
-    kw = dict(config_override=_tiny, progress=False)
+    kw = dict(config_overrides=TINY, progress=False)
     # a limit already crossed: one chunk of the first run, then the call stops
     assert fig3.run(scale, root, work, max_minutes=1e-9, **kw) == []
     cut = root / "breakout" / "baseline-s0"
     assert (cut / "log.csv").exists() and not (cut / "done.json").exists()
     assert (work / "breakout" / "baseline-s0" / "checkpoint.npz").exists()
     assert not (root / "breakout" / "pretrained-s0").exists()
-    # again: the first run resumes and finishes, then the second runs
-    done = fig3.run(scale, root, work, **kw)
+    # again, two at once, each in its own process: the first resumes, the second starts
+    done = fig3.run(scale, root, work, jobs=2, **kw)
     assert done == [cut, root / "breakout" / "pretrained-s0"]
     for d in done:
         run = fig3.read_run(d)

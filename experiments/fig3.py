@@ -75,7 +75,7 @@ class Scale:
 SCALES = {
     # 1,280 frames per iteration: 78 chunks of 50 iterations (64k frames) per run
     "gpu": Scale("paper", 5_000_000, 7_000, 3, GAMES, 50, 5, "results/fig3", "GPU"),
-    # 23 chunks of 10 iterations (12,800 frames, ~35 s on 2 cores) per run
+    # 24 chunks of up to 10 iterations (12,800 frames) per run
     "cpu": Scale("paper", 300_000, 420, 3, ("breakout",), 10, 5, "results/fig3-cpu", "CPU"),
 }
 

@@ -402,3 +402,32 @@ def test_expert_reduction_reaches_the_expert_loss(demos):
         np.testing.assert_allclose(float(m.expert_x), float(ref.x), rtol=1e-5, atol=1e-7)
         xs[red] = float(m.expert_x)
     assert xs["mean"] != pytest.approx(xs["discounted_sum"], rel=1e-3)
+
+
+@pytest.mark.parametrize("step", [0, 100])
+def test_expert_terms_by_select_equal_the_cond(demos, step, monkeypatch):
+    """The XLA:CPU form of the pretraining switch (the expert gradient always computed, kept
+    by a select) gives the update of the ``lax.cond`` form, during pretraining and after."""
+    hyper = HYPER.as_arrays()  # pretrain_updates 6: step 0 pretrains, step 100 does not
+    rng = np.random.default_rng(step)
+    B, T = TINY.num_envs, TINY.rollout_len
+    ro = acer_iteration.Rollout(
+        obs=jnp.asarray(rng.integers(0, 256, (B, T + 1, 4, 84, 84)), jnp.uint8),
+        first=jnp.zeros((B, T + 1), bool), action=jnp.asarray(rng.integers(0, 4, (B, T))),
+        reward=jnp.asarray(rng.normal(size=(B, T)), jnp.float32),
+        discount=jnp.ones((B, T)), valid=jnp.ones((B, T)), mu=jnp.full((B, T, 4), 0.25),
+    )  # fmt: skip
+    state = acer.init(TINY, 4, jax.random.PRNGKey(3))
+    state = state.replace(step=jnp.asarray(step, state.step.dtype))
+    out = {}
+    for select in (True, False):
+        monkeypatch.setattr(acer, "_EXPERT_BY_SELECT", select)
+        update = acer_iteration.make_fns(TINY, 4, demos.apply).update
+        out[select] = update(state, ro.batch(), demos.arrays, hyper)
+    (s1, m1), (s2, m2) = out[True], out[False]
+    assert float(m1["pretraining"]) == float(m2["pretraining"]) == float(step < 6)
+    assert (float(m1["expert_x"]) != 0.0) == (step < 6)  # the expert branch ran, or not
+    for k in m2:
+        np.testing.assert_allclose(np.asarray(m1[k]), np.asarray(m2[k]), rtol=1e-5, atol=1e-6)
+    for a, b in zip(jax.tree.leaves(s1.params), jax.tree.leaves(s2.params), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)

@@ -229,6 +229,11 @@ TRAINING = ("actor", "critic", "target_actor", "target_critic", "actor_opt", "cr
             "noise", "buffer", "key", "sim_steps", "train_steps", "ep_return")  # fmt: skip
 
 
+# The training-state fields that are sums or records of contact physics, and their tolerance
+# in the test below; every other field (parameters, optimiser, counters) within 1e-4.
+PHYSICS_TOL = {"buffer": 2e-2, "env_state": 2e-2, "ep_return": 5e-3}
+
+
 def _training_leaves(state, n):
     train_envs = jax.tree.map(lambda x: x[:n], state.env_state)
     return {f: jax.tree.leaves(getattr(state, f)) for f in TRAINING} | {
@@ -258,10 +263,12 @@ def test_training_trajectory_is_unchanged_by_the_folded_evaluation(folded):
     """Same seed with and without the folded evaluation: the same training to float
     rounding. Not bit for bit: XLA:CPU vectorises an 8-env physics step (4 training + 4
     evaluation envs) otherwise than a 4-env one, and contact dynamics amplify the last-bit
-    differences over 75 steps (measured: 3e-6 on the actor parameters, 2e-4 on the training
-    return, 2e-3 on stored observations after 300 steps). The tolerances below are a few
-    times those, orders of magnitude under what any coupling (a shared random key, a stored
-    evaluation transition, a perturbed training env) moves them by."""
+    differences over 75 steps (measured: 3e-6 on the actor parameters; 2e-4 on the training
+    return here, 4.6e-4 on a CI machine; 2e-3 on stored observations after 300 steps). The
+    tolerances below are a few times those. A coupling (a shared random key, a stored
+    evaluation transition, a perturbed training env) changes the exploration noise or the
+    stored data, and with them every later update: differences of the order of the values
+    themselves, not of their last bits."""
     off = _loop(OFF, HYPER)
     assert off["evals"] == [] and off["final"].evals is None
     for a, b in zip(folded["metrics"], off["metrics"], strict=True):
@@ -273,7 +280,7 @@ def test_training_trajectory_is_unchanged_by_the_folded_evaluation(folded):
         t_off = {f: jax.tree.leaves(getattr(s_off, f)) for f in TRAINING}
         t_off["env_state"] = jax.tree.leaves(s_off.env_state)
         for f in t_on:
-            tol = 2e-2 if f in ("buffer", "env_state") else 1e-4
+            tol = PHYSICS_TOL.get(f, 1e-4)
             for a, b in zip(t_on[f], t_off[f], strict=True):
                 np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=tol, atol=tol,
                                            err_msg=f)  # fmt: skip

@@ -106,6 +106,18 @@ def _close(a, b, **kw):
     np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-4, atol=2e-4, **kw)
 
 
+def _close_params(a, b, err_msg=""):
+    """A parameter array within 1e-3 of the other in relative Frobenius norm. Not element by
+    element: a batched matmul rounds otherwise than an unbatched one, contact physics
+    amplifies that into the observations the updates see, and the odd weight drifts further
+    (2.5e-4 of 272 seen on a CI machine) while the whole array stays within ~1e-4. Another
+    seed or grid value moves it by 1e-1 and more (asserted in the test)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    rel = np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-12)
+    assert rel < 1e-3, f"{err_msg}: relative difference {rel:.2e}"
+    return rel
+
+
 def _close_eval(a, b, **kw):
     # A batched matmul rounds differently from an unbatched one; contact physics amplifies
     # those last-bit parameter differences in the returns (up to ~0.3% seen; losses 1e-6).
@@ -140,10 +152,15 @@ def test_vmapped_sweep_equals_separate_runs(swept, separate):
         _close_curves(res.curves, rows, (p, s), f"point {p} seed {s}: ")
         _close_folded(res, folded, final, (p, s), f"point {p} seed {s}: ")
         for a, b in zip(jax.tree.leaves(res.actors), jax.tree.leaves(actor), strict=True):
-            _close(a[p, s], b, err_msg=f"actor params point {p} seed {s}")
-    # the runs really differ (seeds and grid values reach the batch members)
+            _close_params(a[p, s], b, err_msg=f"actor params point {p} seed {s}")
+    # the runs really differ (seeds and grid values reach the batch members), by far more
+    # than the tolerance above
     ev = res.curves["critic_loss"]
     assert not np.allclose(ev[0, 0], ev[0, 1]) and not np.allclose(ev[0, 0], ev[1, 0])
+    for other in ((0, 1), (1, 0)):
+        for a in jax.tree.leaves(res.actors):
+            rel = np.linalg.norm(a[other] - a[0, 0]) / np.linalg.norm(a[0, 0])
+            assert rel > 1e-2, (other, rel)
 
 
 def test_no_pretraining_point_is_the_baseline(swept, separate):

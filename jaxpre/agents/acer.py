@@ -18,7 +18,12 @@ gradient of ``jaxpre.losses.discrete_expert_loss`` on a batch of demonstration s
 added to ACER's gradient. The trust region projects only ACER's own policy gradient; the
 expert gradient is added unprojected, as the paper says. The phase switch is a traced
 ``lax.cond`` on ``state.step < hyper.pretrain_updates``: one compiled program for both
-phases, and the expert forward pass is skipped once pretraining is over.
+phases, and the expert forward pass is skipped once pretraining is over. Not on XLA:CPU,
+which runs the CNN's convolutions nested in a conditional about 40 times slower (measured
+on 2 cores, the paper network, 16 x 20 demonstration frames: the expert gradient 0.9 s
+alone, 34.5 s inside ``lax.cond``; a whole update 1.3 s without demonstrations, 33.7 s with
+them): there the expert gradient is computed on every update and kept by a ``jnp.where``
+while pretraining lasts (``_EXPERT_BY_SELECT``).
 
 Episode boundaries: steps with ``valid == 0`` (the NEXT_STEP autoreset step, see
 :mod:`jaxpre.envs.atari`) are masked from every loss and get rho = 0, which cuts the
@@ -493,6 +498,16 @@ def expert_loss(
 
 _TRACES = {"update_step": 0}
 
+# None: by the backend (a select on XLA:CPU, lax.cond elsewhere; module docstring); a test
+# may set True or False
+_EXPERT_BY_SELECT: bool | None = None
+
+
+def _expert_by_select() -> bool:
+    if _EXPERT_BY_SELECT is not None:
+        return _EXPERT_BY_SELECT
+    return jax.default_backend() == "cpu"
+
 
 def trace_counts() -> dict[str, int]:
     """How many times the python bodies were traced (a test asserts they compile once)."""
@@ -530,7 +545,12 @@ def update_step(
         def without(params):
             return jax.tree.map(jnp.zeros_like, params), jnp.zeros((4,))
 
-        ge, ex = jax.lax.cond(pretraining, with_expert, without, state.params)
+        if _expert_by_select():
+            ge, ex = with_expert(state.params)
+            ge = jax.tree.map(lambda x: jnp.where(pretraining, x, jnp.zeros_like(x)), ge)
+            ex = jnp.where(pretraining, ex, jnp.zeros_like(ex))
+        else:
+            ge, ex = jax.lax.cond(pretraining, with_expert, without, state.params)
         g = jax.tree.map(jnp.add, g, ge)
     else:
         ex = jnp.zeros((4,))

@@ -18,18 +18,10 @@ from jaxpre.drivers import acer as acer_driver
 from jaxpre.envs import atari
 from jaxpre.segments import make_segment_sampler
 
+from tiny import TINY_ACER
+
 # 2 envs x 5-step rollouts x 12 iterations = 120 env steps per run.
-TINY = acer.ACERConfig(
-    game="breakout",
-    num_envs=2,
-    rollout_len=5,
-    replay_frames_per_env=24,
-    replay_ratio=2.0,
-    hidden=32,
-    env_threads=1,
-    max_episode_frames=240,  # force episode ends (truncations) inside the short runs
-    fused_env=False,  # host loop here; the ALE .xla() path is tested below
-)
+TINY = acer.ACERConfig(game="breakout", **TINY_ACER)
 ITERS = 12
 HYPER = acer.ACERHyper(pretrain_updates=6)
 

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tiny import TINY_ACER
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -103,19 +105,7 @@ def test_missing_demonstrations_fail_before_any_run(fig3, tmp_path):
         fig3.run(fig3.SCALES["cpu"], tmp_path / "r", tmp_path / "w", games=("pong",))
 
 
-# test_acer's tiny ACER: 2 envs x 5-step rollouts (40 frames per iteration)
-TINY = dict(
-    num_envs=2,
-    rollout_len=5,
-    replay_frames_per_env=24,
-    replay_ratio=2.0,
-    hidden=32,
-    env_threads=1,
-    max_episode_frames=240,
-    fused_env=False,
-    demo_len=4,
-    demo_batch=2,
-)
+TINY = {**TINY_ACER, "demo_len": 4, "demo_batch": 2}  # test_acer's tiny ACER
 
 
 def test_a_tiny_comparison_is_cut_resumed_and_skipped(fig3, tmp_path):

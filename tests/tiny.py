@@ -40,3 +40,18 @@ def tiny_sets(cfg=TINY_DDPG) -> list[str]:
         v = getattr(cfg, f.name)
         out.append(f"{f.name}=" + (",".join(map(str, v)) if isinstance(v, tuple) else str(v)))
     return out
+
+
+# The tiny ACER setting of test_acer.py and test_fig3.py: 2 envs x 5-step rollouts (40
+# frames per iteration), small replay and head, episodes cut at 240 frames (truncations
+# inside short runs), the host env loop (test_acer tests ALE's .xla() path apart).
+TINY_ACER = dict(
+    num_envs=2,
+    rollout_len=5,
+    replay_frames_per_env=24,
+    replay_ratio=2.0,
+    hidden=32,
+    env_threads=1,
+    max_episode_frames=240,
+    fused_env=False,
+)

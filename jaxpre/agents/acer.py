@@ -20,9 +20,9 @@ expert gradient is added unprojected, as the paper says. The phase switch is a t
 ``lax.cond`` on ``state.step < hyper.pretrain_updates``: one compiled program for both
 phases, and the expert forward pass is skipped once pretraining is over. Not on XLA:CPU,
 which runs the CNN's convolutions nested in a conditional about 40 times slower (measured
-on 2 cores with another job running, the paper network, 16 x 20 demonstration frames: the expert gradient 0.9 s
-alone, 34.5 s inside ``lax.cond``; a whole update 1.3 s without demonstrations, 33.7 s with
-them): there the expert gradient is computed on every update and kept by a ``jnp.where``
+on 2 cores with another job running, the paper network, 16 x 20 demonstration frames: the
+expert gradient 0.9 s alone, 34.5 s inside ``lax.cond``; a whole update 1.3 s without
+demonstrations, 33.7 s with them): there the expert gradient is computed on every update and kept by a ``jnp.where``
 while pretraining lasts (``_EXPERT_BY_SELECT``).
 
 Episode boundaries: steps with ``valid == 0`` (the NEXT_STEP autoreset step, see

@@ -22,8 +22,8 @@ phases, and the expert forward pass is skipped once pretraining is over. Not on 
 which runs the CNN's convolutions nested in a conditional about 40 times slower (measured
 on 2 cores with another job running, the paper network, 16 x 20 demonstration frames: the
 expert gradient 0.9 s alone, 34.5 s inside ``lax.cond``; a whole update 1.3 s without
-demonstrations, 33.7 s with them): there the expert gradient is computed on every update and kept by a ``jnp.where``
-while pretraining lasts (``_EXPERT_BY_SELECT``).
+demonstrations, 33.7 s with them): there the expert gradient is computed on every update
+and kept by a ``jnp.where`` while pretraining lasts (``_EXPERT_BY_SELECT``).
 
 Episode boundaries: steps with ``valid == 0`` (the NEXT_STEP autoreset step, see
 :mod:`jaxpre.envs.atari`) are masked from every loss and get rho = 0, which cuts the

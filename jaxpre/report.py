@@ -1,7 +1,7 @@
 """The text and bands of the result tables (``experiments/fig2.py``, ``experiments/fig3.py``):
 numbers with their intervals, the verdict on the paper's claim from a ``jaxpre.stats.compare``
 row, a mean curve's bootstrap band, and a generated block of a Markdown file between its
-markers. Numpy only."""
+markers. Numpy and ``jaxpre.stats`` only."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ import math
 from pathlib import Path
 
 import numpy as np
+
+from jaxpre import stats
 
 STATS_NOTE = (
     "Statistics (`jaxpre.stats`): a run's final return is the mean of its evaluations over "
@@ -84,8 +86,6 @@ def verdict(row: dict) -> str:
 
 def band(curves: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Mean over seeds (rows) and its 95% bootstrap interval, per column."""
-    from jaxpre import stats
-
     curves = np.asarray(curves, np.float64)
     m = curves.mean(axis=0)
     lohi = np.array([stats.bootstrap_ci(curves[:, j]) for j in range(curves.shape[1])])

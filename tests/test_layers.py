@@ -1,6 +1,6 @@
 """The package's layers: each module imports only from its own layer or those below it.
 
-    0  utilities       errors, _quiet, stats
+    0  utilities       errors, _quiet, stats, report
     1  pure pieces     losses, networks, replay, acer_replay, segments, finite,
                        demo_transitions, envs/
     2  agents          agents/ (pure init / update / act and the jitted chunk programs)
@@ -27,6 +27,7 @@ LAYERS = {
     "jaxpre._quiet": 0,
     "jaxpre.errors": 0,
     "jaxpre.stats": 0,
+    "jaxpre.report": 0,
     "jaxpre.losses": 1,
     "jaxpre.networks": 1,
     "jaxpre.replay": 1,

@@ -4,13 +4,14 @@ that follow from the measured numbers."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import sys
 from pathlib import Path
 
 import pytest
+
+from tiny import load_experiment
 
 # Opt-in: in the full suite, running this script in-process before tests/test_eval.py and
 # tests/test_sweep.py coincided with two of their float tolerances failing (session 7, not
@@ -23,13 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def load_script():
-    spec = importlib.util.spec_from_file_location(
-        "bench_peers", ROOT / "experiments" / "bench_peers.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["bench_peers"] = mod  # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
+    return load_experiment("bench_peers")
 
 
 @pytest.fixture(scope="module")

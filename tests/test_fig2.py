@@ -5,9 +5,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,18 +13,14 @@ import pytest
 
 from jaxpre import stats
 
-from tiny import TINY_DDPG, synthetic_demos
+from tiny import TINY_DDPG, load_experiment, synthetic_demos
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture(scope="module")
 def fig2():
-    spec = importlib.util.spec_from_file_location("fig2", ROOT / "experiments" / "fig2.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["fig2"] = mod  # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
+    return load_experiment("fig2")
 
 
 def _write_task(d: Path, steps, curves: dict, complete=True, demo_return=100.0):

@@ -5,26 +5,20 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tiny import TINY_ACER
+from tiny import TINY_ACER, load_experiment
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture(scope="module")
 def fig3():
-    spec = importlib.util.spec_from_file_location("fig3", ROOT / "experiments" / "fig3.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["fig3"] = mod  # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
+    return load_experiment("fig3")
 
 
 CHUNK = 1000  # frames per chunk in the hand-written logs

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import importlib.util
 import json
 import subprocess
 import sys
@@ -25,7 +24,7 @@ from jaxpre.demo_transitions import DemoTransitionError
 from jaxpre.drivers.ddpg import train_ddpg
 from jaxpre.errors import ConfigError
 
-from tiny import TINY_DDPG, synthetic_demos
+from tiny import TINY_DDPG, load_experiment, synthetic_demos
 
 ROOT = Path(__file__).resolve().parent.parent
 # 2 chunks: 50 iterations, 96 updates (learning starts after 4 iterations)
@@ -208,13 +207,7 @@ def test_method_settings_from_the_command_line():
 
 
 def _methods_module():
-    spec = importlib.util.spec_from_file_location(
-        "methods_exp", ROOT / "experiments" / "methods.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["methods_exp"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_experiment("methods", "methods_exp")
 
 
 def test_methods_plot_and_tables_from_curves(tmp_path):

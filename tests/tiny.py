@@ -1,7 +1,11 @@
-"""The tiny DDPG setting that test_ddpg.py and test_sweep.py share, so that the sweep's
-single runs reuse test_ddpg's compiled programs through the persistent compile cache."""
+"""What the tests share: the tiny DDPG setting of test_ddpg.py and test_sweep.py (so that the
+sweep's single runs reuse test_ddpg's compiled programs through the persistent compile
+cache), the tiny ACER setting, and the loader of the scripts under experiments/."""
 
 import dataclasses
+import importlib.util
+import sys
+from pathlib import Path
 
 from jaxpre.agents import ddpg_config
 from jaxpre.demos.format import random_demonstrations
@@ -55,3 +59,15 @@ TINY_ACER = dict(
     max_episode_frames=240,
     fused_env=False,
 )
+
+
+def load_experiment(script: str, name: str | None = None):
+    """The module of ``experiments/<script>.py``, registered in ``sys.modules`` under ``name``
+    (default ``script``): dataclasses look their module up there."""
+    name = name or script
+    path = Path(__file__).resolve().parent.parent / "experiments" / f"{script}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod

@@ -80,8 +80,9 @@ def test_end_to_end_with_demos_deterministic_and_compiled_once(demos):
     c1, h1 = _train(TINY, 1, demos, ITERS)
     after_first = acer.trace_counts()["update_step"]
     c2, h2 = _train(TINY, 1, demos, ITERS)
-    # one trace for both phases (pretraining and after), all updates, and both runs
-    assert after_first - before == 1
+    # one trace for both phases (pretraining and after), all updates, and both runs; on
+    # XLA:CPU a second one: the program without demonstrations, once pretraining is over
+    assert after_first - before == (2 if acer.expert_by_select() else 1)
     assert acer.trace_counts()["update_step"] == after_first
     _finite(h1)
     assert len(h1) == ITERS and h1[-1]["frames"] == ITERS * 2 * 5 * 4
@@ -399,7 +400,8 @@ def test_expert_reduction_reaches_the_expert_loss(demos):
 @pytest.mark.parametrize("step", [0, 100])
 def test_expert_terms_by_select_equal_the_cond(demos, step, monkeypatch):
     """The XLA:CPU form of the pretraining switch (the expert gradient always computed, kept
-    by a select) gives the update of the ``lax.cond`` form, during pretraining and after."""
+    by a select) gives the update of the ``lax.cond`` form, during pretraining and after;
+    after it, so does the update built without demonstrations (the host loop's switch)."""
     hyper = HYPER.as_arrays()  # pretrain_updates 6: step 0 pretrains, step 100 does not
     rng = np.random.default_rng(step)
     B, T = TINY.num_envs, TINY.rollout_len
@@ -411,12 +413,24 @@ def test_expert_terms_by_select_equal_the_cond(demos, step, monkeypatch):
     )  # fmt: skip
     state = acer.init(TINY, 4, jax.random.PRNGKey(3))
     state = state.replace(step=jnp.asarray(step, state.step.dtype))
+    net = acer.make_network(TINY, 4)
     out = {}
     for select in (True, False):
         monkeypatch.setattr(acer, "_EXPERT_BY_SELECT", select)
-        update = acer_iteration.make_fns(TINY, 4, demos.apply).update
+        before = acer.trace_counts()["update_step"]
+        # a fresh jit for each form (make_fns caches one per config)
+        update = jax.jit(acer_iteration._make_update(TINY, net, demos.apply))
         out[select] = update(state, ro.batch(), demos.arrays, hyper)
+        assert acer.trace_counts()["update_step"] == before + 1
     (s1, m1), (s2, m2) = out[True], out[False]
+    if step >= 6:  # pretraining over: the update without demonstrations is the same
+        s3, m3 = jax.jit(acer_iteration._make_update(TINY, net, None))(
+            state, ro.batch(), None, hyper
+        )
+        for k in m2:
+            np.testing.assert_allclose(np.asarray(m3[k]), np.asarray(m2[k]), rtol=1e-5, atol=1e-6)
+        for a, b in zip(jax.tree.leaves(s3), jax.tree.leaves(s2), strict=True):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
     assert float(m1["pretraining"]) == float(m2["pretraining"]) == float(step < 6)
     assert (float(m1["expert_x"]) != 0.0) == (step < 6)  # the expert branch ran, or not
     for k in m2:

@@ -23,7 +23,9 @@ which runs the CNN's convolutions nested in a conditional about 40 times slower 
 on 2 cores with another job running, the paper network, 16 x 20 demonstration frames: the
 expert gradient 0.9 s alone, 34.5 s inside ``lax.cond``; a whole update 1.3 s without
 demonstrations, 33.7 s with them): there the expert gradient is computed on every update
-and kept by a ``jnp.where`` while pretraining lasts (``_EXPERT_BY_SELECT``).
+and kept by a ``jnp.where`` while pretraining lasts (:func:`expert_by_select`); the host
+loop of ``jaxpre.drivers.acer`` then switches to a program without demonstrations once
+pretraining is over, so the select costs nothing after it.
 
 Episode boundaries: steps with ``valid == 0`` (the NEXT_STEP autoreset step, see
 :mod:`jaxpre.envs.atari`) are masked from every loss and get rho = 0, which cuts the
@@ -503,7 +505,9 @@ _TRACES = {"update_step": 0}
 _EXPERT_BY_SELECT: bool | None = None
 
 
-def _expert_by_select() -> bool:
+def expert_by_select() -> bool:
+    """Whether the expert gradient is computed on every update and kept by a select (XLA:CPU)
+    rather than run inside ``lax.cond``."""
     if _EXPERT_BY_SELECT is not None:
         return _EXPERT_BY_SELECT
     return jax.default_backend() == "cpu"
@@ -545,7 +549,7 @@ def update_step(
         def without(params):
             return jax.tree.map(jnp.zeros_like, params), jnp.zeros((4,))
 
-        if _expert_by_select():
+        if expert_by_select():
             ge, ex = with_expert(state.params)
             ge = jax.tree.map(lambda x: jnp.where(pretraining, x, jnp.zeros_like(x)), ge)
             ex = jnp.where(pretraining, ex, jnp.zeros_like(ex))

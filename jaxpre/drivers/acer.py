@@ -18,7 +18,14 @@ from flax import struct
 
 from jaxpre import acer_replay
 from jaxpre.acer_replay import ReplayState
-from jaxpre.agents.acer import FINITE_METRICS, ACERConfig, ACERHyper, ACERState, init
+from jaxpre.agents.acer import (
+    FINITE_METRICS,
+    ACERConfig,
+    ACERHyper,
+    ACERState,
+    expert_by_select,
+    init,
+)
 from jaxpre.agents.acer_iteration import (
     Rollout,
     _use_fused_updates,
@@ -142,6 +149,10 @@ def train_acer(
         config = dataclasses.replace(config, fused_env=False)
     fused_updates = _use_fused_updates(config)
     sample_fn = sampler.apply if sampler is not None else None
+    # The host loop with the expert gradient by a select (XLA:CPU): once pretraining is over
+    # its updates run the program built without demonstrations, which gives the same update
+    # (the select keeps zeros then) without computing the expert gradient.
+    switch_after = sampler is not None and not fused_updates and expert_by_select()
     finite_fn = jax.jit(all_finite)
     live: dict[str, Any] = {}
 
@@ -183,7 +194,10 @@ def train_acer(
                     r, ln = live["env"].pop_completed()
                     returns += r
                     lengths += ln
-                state, replay, m = iteration(fns, config, state, replay, rollout, demo_arrays, h)
+                f, d = fns, demo_arrays
+                if switch_after and int(state.step) >= hyper.pretrain_updates:
+                    f, d = make_fns(config, num_actions, None), None
+                state, replay, m = iteration(f, config, state, replay, rollout, d, h)
                 ms.append(m)
         n_done = its.stop
         row = {k: float(np.mean([m[k] for m in ms])) for k in ms[0] if k != "updates"}

@@ -20,8 +20,11 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q -e '.[dev]'
 	touch $(STAMP)
 
+# TEST_WORKERS processes, each given whole files (a file's module fixtures are built once);
+# the suite spends its time in XLA compiles, which use about 1.3 of 2 cores in one process.
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check jaxpre tests experiments

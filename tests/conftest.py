@@ -1,5 +1,6 @@
-"""Test-session settings: CPU only, and a persistent compilation cache so that the same
-program compiled by two tests (e.g. a run and its resumed twin) is compiled once."""
+"""Test-session settings: CPU only, a persistent compilation cache so that the same program
+compiled by two tests (e.g. a run and its resumed twin, or two workers) is compiled once,
+and the slowest files first."""
 
 import os
 import tempfile
@@ -13,3 +14,23 @@ jax.config.update(
     os.environ.get("JAXPRE_TEST_CACHE", os.path.join(tempfile.gettempdir(), "jaxpre-jax-cache")),
 )
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+# The files whose tests take longest (compiles of MJX programs; `--durations` of a clean
+# run), first: under `make test` two workers take whole files in this order, and a long
+# file started last would leave one worker idle at the end.
+HEAVY_FIRST = (
+    "test_sweep.py",
+    "test_methods_ddpg.py",
+    "test_ddpg.py",
+    "test_fig2.py",
+    "test_cacer.py",
+    "test_eval.py",
+    "test_sweep_nan.py",
+    "test_kill.py",
+    "test_physics.py",
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable otherwise

@@ -21,8 +21,10 @@ intervals are 95% percentile bootstraps over seeds, ``N_BOOT`` resamples drawn f
                         the steps the baseline's seed-mean curve needs to reach its own final
                         return, divided by the steps the pretrained arm's seed-mean curve
                         needs to reach that return. Greater than 1: pretraining gets there
-                        sooner. The bootstrap resamples the seeds of each arm independently
-                        and recomputes the mean curves, the target and both crossing steps.
+                        sooner; inf when only the pretrained mean is there at step 0 (a curve
+                        evaluated before any training), 1 when both are. The bootstrap
+                        resamples the seeds of each arm independently and recomputes the
+                        mean curves, the target and both crossing steps.
                         Censoring: when the pretrained mean curve never reaches the target, the
                         factor is reported as its upper bound ``T_base / T_last`` (the arm
                         would need more than its last evaluated step ``T_last``), flagged
@@ -191,6 +193,21 @@ def mean_curve(returns) -> np.ndarray:
     return y.mean(axis=0)
 
 
+def _ratio(t_b: float, t_p: float) -> float:
+    """``t_b / t_p``, where a curve evaluated at step 0 may reach the target there: inf if
+    only the pretrained mean is there before any training, 1 if both are."""
+    if t_p > 0:
+        return t_b / t_p
+    return 1.0 if t_b == 0 else math.inf
+
+
+def _percentiles(values: np.ndarray, q) -> np.ndarray:
+    """``np.percentile`` that keeps inf values (no inf - inf between two of them)."""
+    big = np.finfo(np.float64).max
+    out = np.percentile(np.minimum(values, big), q)
+    return np.where(out > 1e300, math.inf, out)  # interpolated towards an inf: inf
+
+
 def efficiency_factor(steps, base, pre, fraction: float = FINAL_FRACTION) -> dict:
     """The simulation-efficiency factor on the seed-mean curves (see the module doc).
 
@@ -210,7 +227,7 @@ def efficiency_factor(steps, base, pre, fraction: float = FINAL_FRACTION) -> dic
     evaluated = x[np.isfinite(mp)]
     last = float(evaluated[-1]) if evaluated.size else float("nan")
     censored = not math.isfinite(t_p)
-    factor = t_b / (last if censored else t_p)
+    factor = _ratio(t_b, last if censored else t_p)
     return {
         "factor": float(factor),
         "censored": bool(censored),
@@ -250,7 +267,7 @@ def efficiency(
     for i in range(n_boot):
         r = efficiency_factor(x, b[ib[i]], p[ip[i]], fraction)
         factors[i], censored[i] = r["factor"], r["censored"]
-    lo, hi = np.percentile(factors, [100 * alpha / 2, 100 * (1 - alpha / 2)])
+    lo, hi = _percentiles(factors, [100 * alpha / 2, 100 * (1 - alpha / 2)])
 
     def reach(y):
         return float(np.mean([math.isfinite(steps_to_target(x, r, out["target"])) for r in y]))

@@ -71,6 +71,13 @@ def test_efficiency_factor_by_hand():
     assert c["censored"] and c["pre_steps"] == math.inf and c["factor"] == 0.4
     # the same arms: a factor of exactly 1
     assert stats.efficiency_factor(STEPS, [B1, B2], [B1, B2])["factor"] == 1.0
+    # curves evaluated at step 0 that are there before any training (the folded evaluation's
+    # first snapshot): only the pretrained mean -> inf; both -> 1; never a division by zero
+    x0 = [0, 10, 20]
+    assert stats.efficiency_factor(x0, [[0.0, 1.0, 5.0]], [[6.0, 6.0, 6.0]])["factor"] == math.inf
+    assert stats.efficiency_factor(x0, [[5.0, 1.0, 5.0]], [[6.0, 6.0, 6.0]])["factor"] == 1.0
+    e0 = stats.efficiency(x0, [[0.0, 1.0, 5.0], [0.0, 2.0, 4.0]], [[6.0] * 3, [0.0, 0.0, 9.0]])
+    assert e0["hi"] == math.inf and math.isfinite(e0["lo"]) and e0["lo"] >= 1.0
 
 
 def test_efficiency_bootstrap_by_enumeration():

@@ -435,5 +435,8 @@ def test_expert_terms_by_select_equal_the_cond(demos, step, monkeypatch):
     assert (float(m1["expert_x"]) != 0.0) == (step < 6)  # the expert branch ran, or not
     for k in m2:
         np.testing.assert_allclose(np.asarray(m1[k]), np.asarray(m2[k]), rtol=1e-5, atol=1e-6)
+    # parameters after one RMSProp step: a gradient entry near sqrt(eps) turns a last-bit
+    # difference between the two programs into ~1e-6 (1 weight of 8192 seen); the expert
+    # gradient itself moves them by up to lr (7e-4)
     for a, b in zip(jax.tree.leaves(s1.params), jax.tree.leaves(s2.params), strict=True):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)

@@ -137,13 +137,18 @@ def test_ablation_table(fig2, tmp_path):
     assert (fig2.plot_root(tmp_path / "root")[-1]).name == "ablations.png"
 
 
-def test_tiny_task_runs_as_one_sweep_and_is_skipped_once_complete(fig2, tmp_path):
+def test_tiny_task_runs_as_one_sweep_reads_its_snapshots_and_is_skipped_once_complete(
+    fig2, tmp_path
+):
+    """A task end to end at the GPU scale: one vmapped sweep of both arms; its curves are
+    the folded snapshots (evals.csv, at the evaluated actor's step), not the chunk ends,
+    and the final separate evaluation is not part of them; a complete task is skipped.
+    (The CPU scale's curves, from curves.csv, are read in the tests above.)"""
     demos_dir = tmp_path / "demos"
     demos_dir.mkdir()
     synthetic_demos().save(demos_dir / "halfcheetah.npz")
-    # the CPU scale: the separate evaluation every chunk, the folded one off
-    tiny = lambda c: dataclasses.replace(TINY_DDPG, env=c.env, eval_every_steps=0)  # noqa: E731
-    scale = dataclasses.replace(fig2.SCALES["cpu"], eval_every=1)
+    tiny = lambda c: dataclasses.replace(TINY_DDPG, env=c.env)  # noqa: E731 - every 50 steps
+    scale = dataclasses.replace(fig2.SCALES["gpu"], eval_every=1)  # separate: in curves.csv
     arms = [dict(a) for a in fig2.ARMS]
     arms[1] = {**arms[1], "values": {"pretrain_updates": 70.0}}
     kw = dict(demos_dir=demos_dir, config_override=tiny, progress=False)
@@ -155,35 +160,17 @@ def test_tiny_task_runs_as_one_sweep_and_is_skipped_once_complete(fig2, tmp_path
         and info["demo_return"] == pytest.approx(float(synthetic_demos().returns.mean()))
     )
     assert info["total_sim_steps"] == 300 and info["sim_steps_per_update"] == 2.0
-    steps, curves, seeds = fig2.load_curves(out)
-    assert steps.tolist() == [100, 200, 300] and seeds == {0: [0, 1], 1: [0, 1]}
-    assert np.isfinite(curves[0]).all() and not np.array_equal(curves[0], curves[1])
-    with open(out / "curves.csv", newline="") as f:
-        first = next(csv.DictReader(f))
-    assert float(first["pretrain_updates"]) == 0.0
-    assert stats.compare(steps, curves[0], curves[1])["n_pre"] == 2
-    before = (out / "curves.csv").stat().st_mtime_ns
-    fig2.run_task("halfcheetah", scale, tmp_path / "root", arms, 2, **kw)  # skipped
-    assert (out / "curves.csv").stat().st_mtime_ns == before
-
-
-def test_tiny_task_with_the_folded_evaluation_reads_its_snapshots(fig2, tmp_path):
-    """The GPU scale's evaluation: folded snapshots (evals.csv, at the evaluated actor's
-    step), not the chunk ends; the final separate evaluation is not part of the curve."""
-    demos_dir = tmp_path / "demos"
-    demos_dir.mkdir()
-    synthetic_demos().save(demos_dir / "halfcheetah.npz")
-    tiny = lambda c: dataclasses.replace(TINY_DDPG, env=c.env)  # noqa: E731 - every 50 steps
-    scale = dataclasses.replace(fig2.SCALES["gpu"], eval_every=1)  # separate: in curves.csv
-    arms = [dict(a) for a in fig2.ARMS]
-    arms[1] = {**arms[1], "values": {"pretrain_updates": 70.0}}
-    out = fig2.run_task(
-        "halfcheetah", scale, tmp_path / "root", arms, 2, demos_dir=demos_dir,
-        config_override=tiny, progress=False,
-    )  # fmt: skip
     with open(out / "evals.csv", newline="") as f:
         assert {r["kind"] for r in csv.DictReader(f)} == {"folded"}
     steps, curves, seeds = fig2.load_curves(out)
     assert steps.tolist() == TINY_DDPG.eval_snapshot_steps() == [0, 52, 100, 152, 200, 252, 300]
     assert seeds == {0: [0, 1], 1: [0, 1]} and np.isfinite(curves[0]).all()
     assert fig2.load_task(out)["steps"].tolist() == steps.tolist()
+    assert not np.array_equal(curves[0], curves[1])  # the arms differ
+    with open(out / "curves.csv", newline="") as f:
+        first = next(csv.DictReader(f))
+    assert float(first["pretrain_updates"]) == 0.0  # point 0 is the baseline
+    assert stats.compare(steps, curves[0], curves[1])["n_pre"] == 2
+    before = (out / "curves.csv").stat().st_mtime_ns
+    fig2.run_task("halfcheetah", scale, tmp_path / "root", arms, 2, **kw)  # skipped
+    assert (out / "curves.csv").stat().st_mtime_ns == before

@@ -56,7 +56,7 @@ def claim_sentence(row: dict, what: str = "pretraining", agent: str = "DDPG") ->
     baseline) holds, from the intervals of the efficiency factor and of the final-return
     difference: 'Holds' (faster and higher), 'Holds in part' (faster, or higher, but not both,
     and not lower), 'Does not hold' (slower or lower), 'Not shown' (both intervals include no
-    effect)."""
+    effect); 'Not judged' with fewer than two seeds in an arm (its interval is one point)."""
     f, flo, fhi = row["factor"], row["factor_lo"], row["factor_hi"]
     d, dlo, dhi = row["diff_final"], row["diff_final_lo"], row["diff_final_hi"]
     faster, slower = flo > 1.0, fhi < 1.0
@@ -66,6 +66,11 @@ def claim_sentence(row: dict, what: str = "pretraining", agent: str = "DDPG") ->
         speed += " (an upper bound: the pretrained mean never reached the target)"
     ends = f"final returns differ by {d:+,.0f} [{dlo:+,.0f}, {dhi:+,.0f}]"
     sooner = f"with {what} {agent} reaches the baseline's final return sooner ({speed})"
+    if min(row["n_base"], row["n_pre"]) < 2:
+        return (
+            f"**Not judged**: {row['n_base']} and {row['n_pre']} seeds, no interval and no "
+            f"ranking from one seed ({speed}, {ends})."
+        )
     if faster and higher:
         return f"**Holds**: {sooner} and ends higher ({ends})."
     if faster and not lower:

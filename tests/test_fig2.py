@@ -105,7 +105,7 @@ def test_tables_and_figure_from_curves(fig2, tmp_path):
 
 
 def test_claim_sentences(fig2):
-    row = dict(factor=3.0, factor_lo=1.5, factor_hi=5.0, factor_censored=False)
+    row = dict(factor=3.0, factor_lo=1.5, factor_hi=5.0, factor_censored=False, n_base=2, n_pre=2)
     assert (
         fig2.claim_sentence({**row, "diff_final": 5, "diff_final_lo": 1, "diff_final_hi": 9})[:9]
         == "**Holds**"
@@ -117,6 +117,10 @@ def test_claim_sentences(fig2):
     assert fig2.claim_sentence(unclear).startswith("**Not shown**")
     lower = {**row, "diff_final": -5, "diff_final_lo": -9, "diff_final_hi": -1}
     assert fig2.claim_sentence(lower).startswith("**Does not hold**")
+    # one seed in an arm: its interval is a point, and one seed ranks nothing
+    one = {**row, "n_pre": 1, "factor_lo": 3.0, "factor_hi": 3.0}
+    one.update(diff_final=5, diff_final_lo=5, diff_final_hi=5)
+    assert fig2.claim_sentence(one).startswith("**Not judged**: 2 and 1 seeds")
 
 
 def test_ablation_table(fig2, tmp_path):

@@ -25,6 +25,8 @@ from jaxpre.errors import (
     check_ranges,
 )
 
+from tiny import TINY_ACER
+
 DDPG_BAD = [
     ("actor_lr", 0.0, "> 0"),
     ("actor_lr", -1.0, "> 0"),
@@ -151,17 +153,9 @@ def test_range_descriptions_and_rules():
 
 # ---------------------------------------------------------------- ACER stops on NaN
 
-ACER_TINY = acer.ACERConfig(
-    game="breakout",
-    num_envs=2,
-    rollout_len=5,
-    replay_frames_per_env=24,
-    replay_ratio=2.0,
-    hidden=32,
-    env_threads=1,
-    max_episode_frames=240,
-    fused_env=True,
-)  # fmt: skip  (tests/test_acer.py's resume test uses the same config: one compile)
+# tests/test_acer.py's resume test uses the same config (TINY with ALE's .xla() acting): one
+# compile
+ACER_TINY = acer.ACERConfig(game="breakout", **{**TINY_ACER, "fused_env": True})
 
 
 def test_a_diverged_acer_run_stops_naming_the_first_bad_metric(tmp_path):

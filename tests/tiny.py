@@ -46,9 +46,10 @@ def tiny_sets(cfg=TINY_DDPG) -> list[str]:
     return out
 
 
-# The tiny ACER setting of test_acer.py and test_fig3.py: 2 envs x 5-step rollouts (40
-# frames per iteration), small replay and head, episodes cut at 240 frames (truncations
-# inside short runs), the host env loop (test_acer tests ALE's .xla() path apart).
+# The tiny ACER setting of test_acer.py, test_errors.py and test_fig3.py: 2 envs x 5-step
+# rollouts (40 frames per iteration), small replay and head, episodes cut at 240 frames
+# (truncations inside short runs), the host env loop (test_acer tests ALE's .xla() path
+# apart).
 TINY_ACER = dict(
     num_envs=2,
     rollout_len=5,

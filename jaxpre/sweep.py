@@ -93,6 +93,7 @@ from jaxpre.train import (
     load_checkpoint,
     make_manifest,
     nonfinite_metrics,
+    remove_stale_temps,
     save_checkpoint,
     write_json,
 )
@@ -1011,6 +1012,7 @@ def run_sweep(
     )
     start_piece = start_chunk = 0
     if out is not None:
+        remove_stale_temps(out)
         ckpt = out / CHECKPOINT
         start_manifest = make_manifest(**settings, complete=False)
         if resume and ckpt.exists():

@@ -28,6 +28,7 @@ import datetime
 import json
 import os
 import platform
+import re
 import subprocess
 import sys
 import tempfile
@@ -297,10 +298,14 @@ def _stop_nonfinite(rd: Path | None, rows: list[dict], row: dict, bad: list[str]
     raise err
 
 
-def _remove_stale_temps(rd: Path) -> None:
-    """Removes the temp files of an ``atomic_write`` killed mid-write (SIGKILL, power cut)."""
-    for name in (CHECKPOINT, LOG, MANIFEST):
-        for tmp in rd.glob(f".{name}.*.tmp"):
+_TEMP = re.compile(r"^\..+\.[A-Za-z0-9_]+\.tmp$")  # atomic_write's: .<name>.<random>.tmp
+
+
+def remove_stale_temps(folder: Path) -> None:
+    """Removes the temp files of any ``atomic_write`` into ``folder`` killed mid-write
+    (SIGKILL, power cut): the checkpoint's, the logs', the evaluations', the manifest's."""
+    for tmp in Path(folder).glob(".*.tmp"):
+        if _TEMP.match(tmp.name) and tmp.is_file():
             tmp.unlink(missing_ok=True)
 
 
@@ -366,7 +371,7 @@ def run_training(
     rd = Path(run_dir) if run_dir is not None else None
     if rd is not None:
         rd.mkdir(parents=True, exist_ok=True)
-        _remove_stale_temps(rd)
+        remove_stale_temps(rd)
         ckpt = rd / CHECKPOINT
         if resume and ckpt.exists():
             _check_same_run(rd / MANIFEST, manifest)

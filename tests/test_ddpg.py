@@ -15,6 +15,7 @@ import pytest
 from jaxpre.agents import ddpg, ddpg_config
 from jaxpre.drivers import ddpg as ddpg_driver
 from jaxpre.envs.brax import make_env
+from jaxpre.errors import ConfigError
 from jaxpre.policies import load_policy
 from jaxpre.train import load_checkpoint
 
@@ -205,6 +206,42 @@ def test_env_keeps_truncation_apart_and_returns_pre_reset_obs():
     np.testing.assert_array_equal(np.asarray(state.steps), [0, 0])
     with pytest.raises(ValueError, match="action must have shape"):
         env.step(state, jnp.zeros((3, env.action_size)))
+
+
+def test_toy_env_against_a_numpy_reference():
+    """The physics-free 'toy' env (the machinery tests' env) steps as its docstring says:
+    x' = 0.9 x + 0.1 tanh(B a), reward x'[0] - 0.05 |a|^2, termination at x'[1] > 0.3 with
+    a restart from the first state, truncation at the time limit; it takes no physics."""
+    from jaxpre.envs import toy
+
+    n, horizon = 64, 30
+    env = make_env("toy", num_envs=n, episode_length=horizon)
+    assert (env.observation_size, env.action_size) == (17, 6)
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    step = jax.jit(env.step)
+    b = toy.input_matrix().astype(np.float64)
+    x = np.asarray(state.obs, np.float64)
+    x0, t = x.copy(), np.zeros(n, int)
+    actions = np.random.default_rng(1).uniform(-1, 1, (horizon, n, 6)).astype(np.float32)
+    terminated = truncated = 0
+    for a in actions:
+        state, out = step(state, jnp.asarray(a))
+        nxt = 0.9 * x + 0.1 * np.tanh(a.astype(np.float64) @ b.T)
+        term, t = (nxt[:, 1] > 0.3).astype(float), t + 1
+        trunc = np.where(t >= horizon, 1.0 - term, 0.0)
+        np.testing.assert_allclose(np.asarray(out.next_obs), nxt, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            np.asarray(out.reward), nxt[:, 0] - 0.05 * (a.astype(np.float64) ** 2).sum(1),
+            rtol=1e-5, atol=1e-6,
+        )  # fmt: skip
+        np.testing.assert_array_equal(np.asarray(out.terminated), term)
+        np.testing.assert_array_equal(np.asarray(out.truncated), trunc)
+        done = np.maximum(term, trunc) > 0
+        x, t = np.where(done[:, None], x0, nxt), np.where(done, 0, t)
+        terminated, truncated = terminated + term.sum(), truncated + trunc.sum()
+    assert terminated >= 1 and truncated >= 1  # both ends of an episode were taken
+    with pytest.raises(ConfigError, match="no MJX physics"):
+        make_env("toy", physics="fast")
 
 
 @pytest.mark.parametrize("name", ["hopper", "walker2d", "halfcheetah"])

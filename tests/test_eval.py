@@ -14,17 +14,20 @@ import pytest
 
 from jaxpre.agents import ddpg, ddpg_config, eval_slots
 
-from tiny import TINY_DDPG
+from tiny import TOY_DDPG
 
-CFG = TINY_DDPG  # 2 slots; snapshots at 0, 52, 100, 152, 200, 252 and 300 simulation steps
+# the physics-free env (terminations too, which halfcheetah lacks); 2 slots; snapshots at 0,
+# 52, 100, 152, 200, 252 and 300 simulation steps
+CFG = TOY_DDPG
 OFF = dataclasses.replace(CFG, eval_every_steps=0)
-HYPER = ddpg_config.DDPGHyper(pretrain_updates=70.0)  # test_ddpg's: the same compiled programs
+HYPER = ddpg_config.DDPGHyper(pretrain_updates=70.0)
 
-# Tolerance of folded against separate returns. On XLA:CPU a batched MJX step computes each
-# env exactly as a smaller batch would, and the two returns come out bit-identical; another
+# Tolerance of folded against separate returns. On XLA:CPU a batched step computes each env
+# exactly as a smaller batch would, and the two returns come out bit-identical; another
 # backend may tile a differently sized batch otherwise and round the last bits apart, which
-# 20 steps of contact physics amplify little. 1e-5 relative would catch any wrong snapshot,
-# start state, alive mask or reward sum (these move a return by 1e-2 and more here).
+# 20 steps of damped dynamics (or of contact physics) amplify little. 1e-5 relative would
+# catch any wrong snapshot, start state, alive mask or reward sum (these move a return by
+# 1e-2 and more here).
 RTOL = 1e-5
 
 
@@ -143,7 +146,7 @@ def test_slot_bookkeeping_matches_a_plain_python_reference(E, N, V, M, S_minus):
     assert per_chunk.max() <= cfg.eval_records_per_chunk
 
 
-# --------------------------------------------------------------------- with physics
+# ------------------------------------------------------------------- with the agent
 
 
 def _loop(cfg, hyper, seed=0, perturb_eval=False):
@@ -229,8 +232,10 @@ TRAINING = ("actor", "critic", "target_actor", "target_critic", "actor_opt", "cr
             "noise", "buffer", "key", "sim_steps", "train_steps", "ep_return")  # fmt: skip
 
 
-# The training-state fields that are sums or records of contact physics, and their tolerance
-# in the test below; every other field (parameters, optimiser, counters) within 1e-4.
+# The training-state fields that are sums or records of the env's states, and their tolerance
+# in the test below (set for MJX's contact physics, which these tests ran on before the toy
+# env; its damped dynamics stay inside them); every other field (parameters, optimiser,
+# counters) within 1e-4.
 PHYSICS_TOL = {"buffer": 2e-2, "env_state": 2e-2, "ep_return": 5e-3}
 
 
@@ -263,7 +268,8 @@ def test_training_trajectory_is_unchanged_by_the_folded_evaluation(folded):
     """Same seed with and without the folded evaluation: the same training to float
     rounding. Not bit for bit: XLA:CPU vectorises an 8-env physics step (4 training + 4
     evaluation envs) otherwise than a 4-env one, and contact dynamics amplify the last-bit
-    differences over 75 steps (measured: 3e-6 on the actor parameters; 2e-4 on the training
+    differences over 75 steps (measured on halfcheetah's MJX physics, where this test ran before
+    the toy env: 3e-6 on the actor parameters; 2e-4 on the training
     return here, 4.6e-4 on a CI machine; 2e-3 on stored observations after 300 steps). The
     tolerances below are a few times those. A coupling (a shared random key, a stored
     evaluation transition, a perturbed training env) changes the exploration noise or the

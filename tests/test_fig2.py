@@ -13,7 +13,7 @@ import pytest
 
 from jaxpre import stats
 
-from tiny import TINY_DDPG, load_experiment, synthetic_demos
+from tiny import TOY_DDPG, load_experiment, synthetic_demos
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -151,7 +151,7 @@ def test_tiny_task_runs_as_one_sweep_reads_its_snapshots_and_is_skipped_once_com
     demos_dir = tmp_path / "demos"
     demos_dir.mkdir()
     synthetic_demos().save(demos_dir / "halfcheetah.npz")
-    tiny = lambda c: dataclasses.replace(TINY_DDPG, env=c.env)  # noqa: E731 - every 50 steps
+    tiny = lambda c: TOY_DDPG  # noqa: E731 - the physics-free env, every 50 steps
     scale = dataclasses.replace(fig2.SCALES["gpu"], eval_every=1)  # separate: in curves.csv
     arms = [dict(a) for a in fig2.ARMS]
     arms[1] = {**arms[1], "values": {"pretrain_updates": 70.0}}
@@ -167,7 +167,7 @@ def test_tiny_task_runs_as_one_sweep_reads_its_snapshots_and_is_skipped_once_com
     with open(out / "evals.csv", newline="") as f:
         assert {r["kind"] for r in csv.DictReader(f)} == {"folded"}
     steps, curves, seeds = fig2.load_curves(out)
-    assert steps.tolist() == TINY_DDPG.eval_snapshot_steps() == [0, 52, 100, 152, 200, 252, 300]
+    assert steps.tolist() == TOY_DDPG.eval_snapshot_steps() == [0, 52, 100, 152, 200, 252, 300]
     assert seeds == {0: [0, 1], 1: [0, 1]} and np.isfinite(curves[0]).all()
     assert fig2.load_task(out)["steps"].tolist() == steps.tolist()
     assert not np.array_equal(curves[0], curves[1])  # the arms differ

@@ -19,13 +19,10 @@ import numpy as np
 
 from jaxpre import cli
 
-from tiny import TINY_DDPG, tiny_sets
+from tiny import TOY_DDPG, tiny_sets
 
 ROOT = Path(__file__).resolve().parent.parent
 CHUNKS = 40  # of 100 simulation steps, about 0.06 s each on a 2-core CPU
-# Brax's spring backend: its programs trace in a third of MJX's time (about 5 s against 13 s
-# per process here), and this test traces them in three processes
-BACKEND = "spring"
 WALL = ("wall_s", "steps_per_s")  # wall-clock columns, different in every run
 
 
@@ -54,8 +51,9 @@ def _check_parses(run: Path) -> int:
 
 
 def test_sigkill_and_restart_end_bit_equal_to_a_straight_run(tmp_path):
-    steps = CHUNKS * TINY_DDPG.sim_steps_per_chunk
-    cfg = dataclasses.replace(TINY_DDPG, backend=BACKEND, total_sim_steps=steps)
+    # the physics-free 'toy' env: this test compiles its programs in three processes
+    steps = CHUNKS * TOY_DDPG.sim_steps_per_chunk
+    cfg = dataclasses.replace(TOY_DDPG, total_sim_steps=steps)
     args = ["train", "ddpg", "--set", *tiny_sets(cfg), "--eval-every", "3"]
     straight = tmp_path / "straight"
     cli.main([*args, "--run-dir", str(straight)])  # in-process; fills the compile cache

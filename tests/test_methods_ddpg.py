@@ -24,11 +24,11 @@ from jaxpre.demo_transitions import DemoTransitionError
 from jaxpre.drivers.ddpg import train_ddpg
 from jaxpre.errors import ConfigError
 
-from tiny import TINY_DDPG, load_experiment, synthetic_demos
+from tiny import TOY_DDPG, load_experiment, synthetic_demos
 
 ROOT = Path(__file__).resolve().parent.parent
 # 2 chunks: 50 iterations, 96 updates (learning starts after 4 iterations)
-CFG = dataclasses.replace(TINY_DDPG, total_sim_steps=200)
+CFG = dataclasses.replace(TOY_DDPG, total_sim_steps=200)  # the physics-free env
 HYPER = ddpg_config.DDPGHyper(pretrain_updates=40.0)
 ARMS = ["zhang-ma", "bc", "qfilter", "ddpgfd", "rlpd"]
 PRE_CHANGE = "efab2d7"  # the last commit before the methods were wired in
@@ -130,7 +130,7 @@ def test_default_program_is_the_pre_change_one(demos):
         exec(compile(src, "ddpg_pre_methods.py", "exec"), old.__dict__)
     finally:
         del sys.modules[old.__name__]
-    cfg = dataclasses.replace(TINY_DDPG, total_sim_steps=100)
+    cfg = dataclasses.replace(TOY_DDPG, total_sim_steps=100)
     h = HYPER.replace(**ddpg_methods.method_values("zhang-ma")).as_arrays()
     outs = []
     for mod in (old, ddpg):

@@ -22,9 +22,9 @@ from jaxpre.agents import ddpg, ddpg_config, eval_slots
 from jaxpre.cli.sweep import sweep_ddpg_main
 from jaxpre.errors import ConfigError
 
-from tiny import TINY_DDPG, synthetic_demos
+from tiny import TOY_DDPG, synthetic_demos
 
-CFG = TINY_DDPG  # also imported by the 4-device subprocess below
+CFG = TOY_DDPG  # also imported by the 4-device subprocess below
 HYPER = ddpg_config.DDPGHyper(lambda_q=1.0, lambda_pi=1.0)
 # point 0: no pretraining (the baseline); point 1: pretraining ends inside chunk 1
 GRID = {"pretrain_updates": [0.0, 70.0]}
@@ -108,8 +108,9 @@ def _close(a, b, **kw):
 
 def _close_params(a, b, err_msg=""):
     """A parameter array within 1e-3 of the other in relative Frobenius norm. Not element by
-    element: a batched matmul rounds otherwise than an unbatched one, contact physics
-    amplifies that into the observations the updates see, and the odd weight drifts further
+    element: a batched matmul rounds otherwise than an unbatched one, the env (contact
+    physics most, where these tests first ran) amplifies that into the observations the
+    updates see, and the odd weight drifts further
     (2.5e-4 of 272 seen on a CI machine) while the whole array stays within ~1e-4. Another
     seed or grid value moves it by 1e-1 and more (asserted in the test)."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
@@ -119,8 +120,9 @@ def _close_params(a, b, err_msg=""):
 
 
 def _close_eval(a, b, **kw):
-    # A batched matmul rounds differently from an unbatched one; contact physics amplifies
-    # those last-bit parameter differences in the returns (up to ~0.3% seen; losses 1e-6).
+    # A batched matmul rounds differently from an unbatched one; the env (contact physics
+    # most) amplifies those last-bit parameter differences in the returns (up to ~0.3%
+    # seen; losses 1e-6).
     np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-2, atol=5e-2, **kw)
 
 
@@ -419,14 +421,16 @@ def test_cut_sweep_keeps_its_curves_and_resumes_to_the_uncut_end(demos, swept, t
     with pytest.raises(Cut):
         sweep.run_sweep(CFG, HYPER, GRID, SEEDS, progress_fn=cut_after_two, **kw)
     # what the cut sweep had measured is on disk: 2 chunks of each run, and the
-    # evaluations completed by then (snapshot 0 in chunk 0, 52 and 100 in chunk 1)
+    # evaluations completed by then: snapshots 0, 52 and 100 of every run (an evaluation
+    # episode lasts at most 20 iterations, 80 steps), 152 only in a run whose evaluation
+    # episodes all terminated before step 200
     with open(tmp_path / "curves.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert sorted({int(r["chunk"]) for r in rows}) == [0, 1] and len(rows) == 2 * SEEDS * 2
     with open(tmp_path / "evals.csv", newline="") as f:
-        ev = [r for r in csv.DictReader(f) if r["kind"] == "folded"]
-    assert sorted({int(r["sim_steps"]) for r in ev}) == [0, 52, 100]
-    assert len(ev) == 2 * SEEDS * 3
+        ev = [int(r["sim_steps"]) for r in csv.DictReader(f) if r["kind"] == "folded"]
+    assert {0, 52, 100} <= set(ev) <= {0, 52, 100, 152}
+    assert sum(s != 152 for s in ev) == 2 * SEEDS * 3
     with open(tmp_path / "summary.csv", newline="") as f:
         assert len(list(csv.DictReader(f))) == 2
     assert (tmp_path / sweep.CHECKPOINT).exists()
@@ -435,8 +439,12 @@ def test_cut_sweep_keeps_its_curves_and_resumes_to_the_uncut_end(demos, swept, t
         sweep.run_sweep(CFG, HYPER.replace(tau=0.01), GRID, SEEDS, resume=True, **kw)
     with pytest.raises(ValueError, match="different grid"):
         sweep.run_sweep(CFG, HYPER, {"pretrain_updates": [0.0, 50.0]}, SEEDS, resume=True, **kw)
+    # what a kill inside an atomic write leaves behind, were it to land there
+    stale = tmp_path / ".evals.csv.k1ll3d00.tmp"
+    stale.write_text("half a row")
     before = len(prog.agent.trace_count)
     again = sweep.run_sweep(CFG, HYPER, GRID, SEEDS, resume=True, **kw)
+    assert not stale.exists()
     assert len(prog.agent.trace_count) == before  # the same compiled program
     for k, v in res.curves.items():
         np.testing.assert_array_equal(again.curves[k], v, err_msg=k)

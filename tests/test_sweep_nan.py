@@ -4,7 +4,7 @@ command line exits 3 only when every run diverged.
 
 A critic learning rate of 1e30 blows the critic up at its first updates; ``learning_starts``
 = 120 (100 simulation steps per chunk) puts them in chunk 1, so that the bad run has one good
-chunk first. Brax's spring backend traces faster than MJX."""
+chunk first. On the physics-free 'toy' env, which compiles in a fraction of MJX's time."""
 
 from __future__ import annotations
 
@@ -21,9 +21,9 @@ import pytest
 from jaxpre import cli, sweep
 from jaxpre.agents import ddpg_config
 
-from tiny import TINY_DDPG, tiny_sets
+from tiny import TOY_DDPG, tiny_sets
 
-CFG = dataclasses.replace(TINY_DDPG, backend="spring", learning_starts=120)
+CFG = dataclasses.replace(TOY_DDPG, learning_starts=120)
 HYPER = ddpg_config.DDPGHyper(pretrain_updates=0.0)
 BAD, GOOD = 1e30, 1e-4
 MIXED = {"critic_lr": [BAD, GOOD]}

@@ -1,6 +1,6 @@
-"""What the tests share: the tiny DDPG setting of test_ddpg.py and test_sweep.py (so that the
-sweep's single runs reuse test_ddpg's compiled programs through the persistent compile
-cache), the tiny ACER setting, and the loader of the scripts under experiments/."""
+"""What the tests share: the tiny DDPG setting (on halfcheetah for test_ddpg.py, on the
+physics-free 'toy' env for the machinery tests), the tiny ACER setting, and the loader of the
+scripts under experiments/."""
 
 import dataclasses
 import importlib.util
@@ -31,6 +31,13 @@ TINY_DDPG = ddpg_config.DDPGConfig(
     eval_envs=2,
     eval_every_steps=50,
 )
+
+
+# The same setting on the physics-free 'toy' env (jaxpre.envs.toy, halfcheetah's sizes): for
+# the tests of the machinery around the agent (sweeps, evaluation, checkpoints, kills, the
+# experiment scripts), where an MJX program's compile (tens of seconds each on a CPU) buys
+# nothing. test_ddpg.py and test_physics.py keep the physics.
+TOY_DDPG = dataclasses.replace(TINY_DDPG, env="toy")
 
 
 def synthetic_demos(obs_size=17, act_size=6, episodes=3, length=12, seed=0):

@@ -34,6 +34,8 @@ from jaxpre.envs.physics import (
 from jaxpre.errors import ConfigError
 
 ENVS = ("halfcheetah", "hopper", "walker2d")
+# physics-free stand-in with halfcheetah's sizes, for tests and smoke runs (jaxpre.envs.toy)
+TOY = "toy"
 BACKENDS = ("mjx", "generalized", "positional", "spring")
 
 
@@ -152,13 +154,15 @@ def make_env(
     physics: str = DEFAULT_PHYSICS,
 ) -> VecEnv:
     """Build a vectorised Brax env. ``backend`` is always passed to Brax explicitly.
+    ``name`` is one of ``ENVS`` or ``'toy'`` (``jaxpre.envs.toy``: no physics, for tests;
+    ``backend`` is recorded and unused there).
 
     ``physics``: 'brax' (Brax's model unchanged), 'fast' (``FAST_OPTIONS[name]`` set on
     the model's MJX solver) or 'warp' (the 'fast' model on MuJoCo Warp; needs a CUDA GPU
     and ``jaxpre[warp]``, and fails here, before anything compiles, without them).
     """
-    if name not in ENVS:
-        raise ConfigError(f"unknown env {name!r}: choose one of {', '.join(ENVS)}")
+    if name not in (*ENVS, TOY):
+        raise ConfigError(f"unknown env {name!r}: choose one of {', '.join((*ENVS, TOY))}")
     if backend not in BACKENDS:
         raise ConfigError(f"unknown backend {backend!r}: choose one of {', '.join(BACKENDS)}")
     if physics not in PHYSICS:
@@ -171,6 +175,18 @@ def make_env(
     if num_envs < 1 or episode_length < 1:
         raise ConfigError(
             f"num_envs and episode_length must be >= 1, got {num_envs}, {episode_length}"
+        )
+    if name == TOY:
+        if physics != "brax":
+            raise ConfigError(f"the {TOY!r} env has no MJX physics to set: physics must be 'brax'")
+        from jaxpre.envs.toy import ToyEnv
+
+        return VecEnv(
+            name=name,
+            backend=backend,
+            num_envs=num_envs,
+            episode_length=episode_length,
+            env=ToyEnv(),
         )
     if physics == "warp":
         require_warp()

@@ -1,5 +1,7 @@
-"""DDPG end to end on tiny halfcheetah runs: finite metrics, one trace for both phases,
-determinism, resume == straight run, clear errors, and the env's truncation handling."""
+"""DDPG end to end on a tiny halfcheetah run (MJX): finite metrics, both phases, the saved
+policy; on the physics-free 'toy' env (the same agent, programs that compile in seconds):
+the baseline's best actor, one trace for both phases, determinism, resume == straight run,
+the traced switches; clear errors, and the envs' truncation handling."""
 
 from __future__ import annotations
 
@@ -19,9 +21,10 @@ from jaxpre.errors import ConfigError
 from jaxpre.policies import load_policy
 from jaxpre.train import load_checkpoint
 
-from tiny import TINY_DDPG, synthetic_demos
+from tiny import TINY_DDPG, TOY_DDPG, synthetic_demos
 
 CFG = TINY_DDPG  # 3 chunks of 100 simulation steps
+TOY = TOY_DDPG  # the same on the toy env
 # 50 updates per chunk: pretraining ends inside the second chunk.
 HYPER = ddpg_config.DDPGHyper(pretrain_updates=70.0)
 
@@ -31,9 +34,11 @@ def demos():
     return synthetic_demos()
 
 
-def _run(demos=None, seed=0, run_dir=None, progress_fn=None, hyper=HYPER, best=None, evals=None):
+def _run(
+    demos=None, seed=0, run_dir=None, progress_fn=None, hyper=HYPER, best=None, evals=None, cfg=TOY
+):
     return ddpg_driver.train_ddpg(
-        CFG,
+        cfg,
         hyper,
         seed=seed,
         demos=demos,
@@ -48,6 +53,14 @@ def _run(demos=None, seed=0, run_dir=None, progress_fn=None, hyper=HYPER, best=N
 @pytest.fixture(scope="module")
 def pretrained_run(demos, tmp_path_factory):
     d = tmp_path_factory.mktemp("straight")
+    evals = []
+    state, rows = _run(demos, run_dir=d, evals=evals, cfg=CFG)
+    return state, rows, d, evals
+
+
+@pytest.fixture(scope="module")
+def toy_run(demos, tmp_path_factory):
+    d = tmp_path_factory.mktemp("toy")
     evals = []
     state, rows = _run(demos, run_dir=d, evals=evals)
     return state, rows, d, evals
@@ -102,9 +115,9 @@ def test_saved_policy_records_the_run_and_reloads(pretrained_run, tmp_path):
 
 
 def test_compiled_step_traced_once_across_both_phases(demos):
-    agent = ddpg.make_ddpg(CFG, demos)
+    agent = ddpg.make_ddpg(TOY, demos)
     h = HYPER.as_arrays()
-    arrays = ddpg.demo_arrays(demos, CFG)
+    arrays = ddpg.demo_arrays(demos, TOY)
     state = jax.jit(agent.init)(jax.random.PRNGKey(0), h)
     chunk = jax.jit(agent.chunk)
     phases = []
@@ -117,8 +130,8 @@ def test_compiled_step_traced_once_across_both_phases(demos):
     assert len(agent.trace_count) == 1
 
 
-def test_same_seed_same_metrics(pretrained_run, demos):
-    _, rows, _, evals = pretrained_run
+def test_same_seed_same_metrics(toy_run, demos):
+    _, rows, _, evals = toy_run
     ev = []
     _, again = _run(demos, evals=ev)
     keys = ("critic_loss", "actor_loss", "q", "expert_hinge", "train_return", "train_steps")
@@ -128,9 +141,9 @@ def test_same_seed_same_metrics(pretrained_run, demos):
     assert ev == evals
 
 
-def test_resume_equals_straight_run(pretrained_run, demos, tmp_path):
+def test_resume_equals_straight_run(toy_run, demos, tmp_path):
     """Killed after chunk 0, with the snapshot of step 52 still running in its slot."""
-    state, rows, straight_dir, evals = pretrained_run
+    state, rows, straight_dir, evals = toy_run
 
     class Killed(Exception):
         pass
@@ -146,7 +159,7 @@ def test_resume_equals_straight_run(pretrained_run, demos, tmp_path):
     assert [int(r["sim_steps"]) for r in cut] == [0]
     assert float(cut[0]["eval_return"]) == pytest.approx(evals[0]["eval_return"])
     # the checkpoint holds a slot mid-episode
-    template = jax.eval_shape(ddpg.make_ddpg(CFG, demos).init, jax.random.PRNGKey(0),
+    template = jax.eval_shape(ddpg.make_ddpg(TOY, demos).init, jax.random.PRNGKey(0),
                               HYPER.as_arrays())  # fmt: skip
     zeros = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), template)
     ck, _ = load_checkpoint(tmp_path / "checkpoint.npz", zeros)
@@ -189,10 +202,11 @@ def test_bad_config_and_env_errors():
 
 
 def test_env_keeps_truncation_apart_and_returns_pre_reset_obs():
-    env = make_env("halfcheetah", num_envs=2, episode_length=3)
+    # VecEnv's own logic (any env); the toy env with no input decays and never terminates
+    env = make_env("toy", num_envs=2, episode_length=3)
     state = jax.jit(env.reset)(jax.random.PRNGKey(0))
     step = jax.jit(env.step)
-    a = jnp.full((2, env.action_size), 0.5)
+    a = jnp.zeros((2, env.action_size))
     outs = []
     for _ in range(3):
         state, out = step(state, a)
@@ -277,11 +291,11 @@ def test_traced_switches_select_the_sign_and_the_reduction_without_retracing(dem
     combination equals jaxpre.losses with the static choice, all in one compiled loss."""
     from jaxpre import losses
 
-    agent = ddpg.make_ddpg(CFG, demos)
+    agent = ddpg.make_ddpg(TOY, demos)
     state = jax.jit(agent.init)(jax.random.PRNGKey(0), HYPER.as_arrays())
-    segs = agent.demo_sample(ddpg.demo_arrays(demos, CFG), jax.random.PRNGKey(1))
+    segs = agent.demo_sample(ddpg.demo_arrays(demos, TOY), jax.random.PRNGKey(1))
     rng = np.random.default_rng(0)
-    n, o, a = CFG.batch_size, agent.env.observation_size, agent.env.action_size
+    n, o, a = TOY.batch_size, agent.env.observation_size, agent.env.action_size
     batch = ddpg.Transition(
         obs=jnp.asarray(rng.normal(size=(n, o)), jnp.float32),
         action=jnp.asarray(rng.uniform(-1, 1, size=(n, a)), jnp.float32),

@@ -297,7 +297,7 @@ def test_training_trajectory_is_unchanged_by_the_folded_evaluation(folded):
 def test_reset_where_restarts_only_the_masked_envs():
     from jaxpre.envs.brax import make_env
 
-    env = make_env("halfcheetah", num_envs=3, episode_length=50)
+    env = make_env("toy", num_envs=3, episode_length=50)  # VecEnv's own logic, any env
     s0 = jax.jit(env.reset)(jax.random.PRNGKey(0))
     # three envs 4 steps into their episodes, away from their start states
     moved = jax.tree.map(lambda x: x + 1 if x.dtype == jnp.float32 else x, s0.brax)

@@ -3,8 +3,8 @@ machinery (sweeps, evaluation, checkpoints, the experiment scripts) where the ph
 beside the point.
 
 It has halfcheetah's sizes (17 observations, 6 actions in [-1, 1]), so configs and
-demonstration files written for halfcheetah carry over, and compiles in a fraction of a
-second where an MJX step takes tens of seconds on a CPU. The dynamics are a damped linear
+demonstration files written for halfcheetah carry over, and its step compiles in about a
+second on a CPU, where an MJX step takes tens of seconds. The dynamics are a damped linear
 system with a bounded input: ``x' = 0.9 x + 0.1 tanh(B a)`` with a fixed ``B``; the
 observation is ``x``, the reward ``x'[0] - 0.05 |a|^2`` (push the first coordinate up at
 little cost), and the episode terminates when ``x'[1] > 0.3`` (as hopper falls), which
@@ -23,7 +23,6 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import State
 
-NAME = "toy"
 OBS_SIZE = 17
 ACTION_SIZE = 6
 DECAY = 0.9

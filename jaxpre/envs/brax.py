@@ -31,6 +31,7 @@ from jaxpre.envs.physics import (
     require_warp,
     set_solver_options,
 )
+from jaxpre.envs.toy import ToyEnv
 from jaxpre.errors import ConfigError
 
 ENVS = ("halfcheetah", "hopper", "walker2d")
@@ -179,8 +180,6 @@ def make_env(
     if name == TOY:
         if physics != "brax":
             raise ConfigError(f"the {TOY!r} env has no MJX physics to set: physics must be 'brax'")
-        from jaxpre.envs.toy import ToyEnv
-
         return VecEnv(
             name=name,
             backend=backend,

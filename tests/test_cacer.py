@@ -1,7 +1,9 @@
 """Continuous ACER's agent (jaxpre.agents.cacer): the episode-end rule of its sequence
 targets against a loop, short end-to-end runs with and without demonstrations through
-DDPG's driver (on MJX's halfcheetah without, on the physics-free 'toy' env with), and resume
-from a checkpoint equal to an uninterrupted run (on the toy env)."""
+DDPG's driver, and resume from a checkpoint equal to an uninterrupted run. The runs are on
+the physics-free 'toy' env (a CACER program on MJX's halfcheetah took 240 s to compile on 2
+CPU cores; the agent meets the env only through ``VecEnv``, whose MJX path test_ddpg runs);
+the GPU runs (``experiments/gpu_cacer.py``) are on MJX."""
 
 import dataclasses
 import json
@@ -32,11 +34,8 @@ TINY = CACERConfig(
     demo_batch_size=3,
     eval_envs=2,
     eval_every_steps=40,
-    physics="fast",
+    env="toy",  # the physics-free env (see the docstring)
 )
-# the machinery tests' setting: the same on the physics-free 'toy' env (jaxpre.envs.toy),
-# whose programs compile in a fraction of MJX's time
-TOY = dataclasses.replace(TINY, env="toy", physics="brax")
 HYPER = CACERHyper(pretrain_updates=8.0, replay_ratio=1.0)
 
 
@@ -75,10 +74,10 @@ def test_sequence_targets_cut_and_bootstrap_at_episode_ends():
     np.testing.assert_allclose(got[1], want[1], rtol=1e-5, atol=1e-5)
 
 
-def _run(tmp_path, name, demos=None, hyper=HYPER, config=TOY, **kw):
+def _run(tmp_path, name, demos=None, hyper=HYPER, **kw):
     evals: list = []
     state, rows = train_cacer(
-        config, hyper, demos=demos, run_dir=tmp_path / name, progress=False, evals=evals, **kw
+        TINY, hyper, demos=demos, run_dir=tmp_path / name, progress=False, evals=evals, **kw
     )
     return state, rows, evals
 
@@ -99,7 +98,7 @@ def _check_run(rows, evals, run_dir):
 
 
 def test_end_to_end_without_demos(tmp_path):
-    _, rows, evals = _run(tmp_path, "base", config=TINY)  # MJX halfcheetah, 'fast' physics
+    _, rows, evals = _run(tmp_path, "base")
     _check_run(rows, evals, tmp_path / "base")
     assert all(r["pretraining"] == 0.0 and r["expert_x"] == 0.0 for r in rows)
     # 4 iterations of 1 on-policy + Poisson(1) <= 2 replay updates per chunk

@@ -4,7 +4,6 @@ filtered and our own warnings are not."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import subprocess
@@ -19,7 +18,7 @@ from jaxpre import _quiet, cli
 from jaxpre.cli import train as cli_train
 from jaxpre.errors import ConfigError, NonFiniteError, UserError
 
-from tiny import TINY_DDPG, tiny_sets
+from tiny import TINY_DDPG, TOY_DDPG, tiny_sets
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -166,9 +165,9 @@ def test_cli_overrides_build_the_tiny_config():
 
 
 def test_a_diverged_ddpg_run_stops_with_status_3_naming_the_metric(tmp_path, capsys):
-    """A critic learning rate of 1e30 blows the parameters up within the first chunk. (Brax's
-    spring backend traces faster than MJX; tests/test_kill.py runs the same program.)"""
-    sets = tiny_sets(dataclasses.replace(TINY_DDPG, backend="spring"))
+    """A critic learning rate of 1e30 blows the parameters up within the first chunk. (On
+    the physics-free toy env, whose programs compile in seconds.)"""
+    sets = tiny_sets(TOY_DDPG)
     argv = ["train", "ddpg", "--set", *sets, "critic_lr=1e30", "--run-dir", str(tmp_path)]
     code, out, err = run_main(argv, capsys)
     assert code == 3, err

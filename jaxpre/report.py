@@ -26,9 +26,13 @@ STATS_NOTE = (
 
 
 def fmt(x: float | None, nd: int = 0) -> str:
-    """``x`` with thousands separators and ``nd`` decimals; ``-`` for None, NaN or inf."""
-    if x is None or not math.isfinite(x):
+    """``x`` with thousands separators and ``nd`` decimals; ``inf`` / ``-inf`` for an
+    infinite one (an efficiency factor whose pretrained mean meets the target at step 0),
+    ``-`` for None or NaN (nothing to show)."""
+    if x is None or math.isnan(x):
         return "-"
+    if math.isinf(x):
+        return "inf" if x > 0 else "-inf"
     return f"{x:,.{nd}f}"
 
 

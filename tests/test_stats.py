@@ -168,3 +168,12 @@ def test_bad_shapes_raise_value_error():
         stats.compare([1.0, 2.0], np.zeros((0, 2)), [[1.0, 2.0]])
     with pytest.raises(ValueError, match="must be 1-D of one length"):
         stats.final_return([1.0, 2.0], [1.0])
+
+
+def test_report_numbers_show_inf_and_hide_nothing_else():
+    from jaxpre import report
+
+    assert report.fmt(1234.56, 1) == "1,234.6" and report.fmt(-2.0) == "-2"
+    assert report.fmt(math.inf, 2) == "inf" and report.fmt(-math.inf) == "-inf"
+    assert report.fmt(None) == "-" and report.fmt(math.nan) == "-"
+    assert report.ci(1.5, 1.0, math.inf, 2) == "1.50 [1.00, inf]"

@@ -15,19 +15,24 @@ jax.config.update(
 )
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
-# The files whose tests take longest (compiles of MJX programs; `--durations` of a clean
-# run), first: under `make test` two workers take whole files in this order, and a long
+# The files whose tests take longest (compiles of MJX and ACER programs; `--durations` of a
+# clean run), first: under `make test` two workers take whole files in this order, and a long
 # file started last would leave one worker idle at the end.
 HEAVY_FIRST = (
-    "test_sweep.py",
-    "test_methods_ddpg.py",
-    "test_ddpg.py",
-    "test_fig2.py",
-    "test_cacer.py",
-    "test_eval.py",
-    "test_sweep_nan.py",
-    "test_kill.py",
     "test_physics.py",
+    "test_acer.py",
+    "test_ddpg.py",
+    "test_demos.py",
+    "test_sweep.py",
+    "test_fig3.py",
+    "test_methods_ddpg.py",
+    "test_cacer.py",
+    "test_errors.py",
+    "test_sweep_nan.py",
+    "test_acer_continuous.py",
+    "test_cli.py",
+    "test_eval.py",
+    "test_kill.py",
 )
 
 

@@ -69,7 +69,7 @@ class CACERConfig:
     """Static settings of continuous ACER on the vectorised Brax/MJX envs."""
 
     env: str = "halfcheetah"
-    """Brax task: halfcheetah, hopper or walker2d."""
+    """Brax task: halfcheetah, hopper or walker2d (or toy: no physics, for tests)."""
     backend: str = "mjx"
     """Brax physics backend."""
     physics: str = DEFAULT_PHYSICS

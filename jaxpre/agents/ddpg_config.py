@@ -68,7 +68,7 @@ class DDPGConfig:
     """Static settings: each one sets a shape or a loop length, so changing it recompiles."""
 
     env: str = "halfcheetah"
-    """Brax task: halfcheetah, hopper or walker2d."""
+    """Brax task: halfcheetah, hopper or walker2d (or toy: no physics, for tests)."""
     backend: str = "mjx"
     """Brax physics backend, always passed explicitly: mjx, generalized, positional, spring."""
     physics: str = DEFAULT_PHYSICS

@@ -81,6 +81,7 @@ def test_sigkill_and_restart_end_bit_equal_to_a_straight_run(tmp_path):
     assert 2 <= done < CHUNKS  # killed mid-run, after some checkpoints
     # what a kill inside atomic_write leaves behind, were it to land there
     (run / ".checkpoint.npz.x1y2z3.tmp").write_bytes(b"PK\x03\x04 half a checkpoint")
+    (run / ".evals.csv.q7w8e9.tmp").write_text("sim_steps,eval_return\n52,")
 
     again = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr

@@ -110,9 +110,9 @@ def _close_params(a, b, err_msg=""):
     """A parameter array within 1e-3 of the other in relative Frobenius norm. Not element by
     element: a batched matmul rounds otherwise than an unbatched one, the env (contact
     physics most, where these tests first ran) amplifies that into the observations the
-    updates see, and the odd weight drifts further
-    (2.5e-4 of 272 seen on a CI machine) while the whole array stays within ~1e-4. Another
-    seed or grid value moves it by 1e-1 and more (asserted in the test)."""
+    updates see, and the odd weight drifts further (2.5e-4 of 272 seen on a CI machine)
+    while the whole array stays within ~1e-4. Another seed or grid value moves it by 1e-1
+    and more (asserted in the test)."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     rel = np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-12)
     assert rel < 1e-3, f"{err_msg}: relative difference {rel:.2e}"

@@ -108,8 +108,9 @@ fig2-cpu: $(STAMP)
 methods: $(STAMP)
 	$(BIN)/python experiments/methods.py run --scale gpu
 
-# The CPU version: halfcheetah, 4 seeds per method, 60k simulation steps, quickstart preset
-# (2,000 pretraining updates), into results/methods-cpu/ (projection: see the README).
+# The CPU version: halfcheetah and hopper (about 70 min each), 4 seeds per method, 60k
+# simulation steps, quickstart preset (2,000 pretraining updates), into
+# results/methods-cpu/ (projection: see the README).
 methods-cpu: $(STAMP)
 	$(BIN)/python experiments/methods.py run --scale cpu
 

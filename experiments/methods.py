@@ -9,9 +9,10 @@ intervals, the simulation-efficiency factor against plain DDPG).
     python experiments/methods.py plot --root results/methods
 
 Scales: 'gpu' (halfcheetah and hopper, 8 seeds per method, 1M simulation steps, the 'gpu'
-preset, a folded evaluation every 10,000 steps), 'cpu' (halfcheetah, 4 seeds, 60,000
-steps, the 'quickstart' preset with 2,000 pretraining updates, a separate evaluation
-every 5 chunks). A run resumes from its sweep checkpoint; a finished task is skipped.
+preset, a folded evaluation every 10,000 steps), 'cpu' (halfcheetah and hopper, 4 seeds,
+60,000 steps, the 'quickstart' preset with 2,000 pretraining updates, a separate
+evaluation every 5 chunks; about 70 minutes per task on a 2-core CPU). A run resumes
+from its sweep checkpoint; a finished task is skipped.
 Outputs: ROOT/TASK/ (the sweep's CSVs, methods.json), ROOT/methods.png, ROOT/table.md and
 a block of docs/RESULTS.md between markers. No tyro: it runs on a bare GPU machine.
 """
@@ -70,7 +71,7 @@ class Scale:
 SCALES = {
     "gpu": Scale(("halfcheetah", "hopper"), "gpu", 1_000_000, 8, 30_000.0, "results/methods",
                  "the paper's scale"),
-    "cpu": Scale(("halfcheetah",), "cpu", 60_000, 4, 2_000.0, "results/methods-cpu",
+    "cpu": Scale(("halfcheetah", "hopper"), "cpu", 60_000, 4, 2_000.0, "results/methods-cpu",
                  "CPU version (quickstart preset)"),
 }  # fmt: skip
 
@@ -290,8 +291,13 @@ def plot_root(root: Path, tasks, results_md: Path | None = fig2.RESULTS_MD) -> l
                 end = fig2._pretrain_end(info, info.get("pretrain_updates", 0))
                 line.set_xdata([end, end])
         ax.set_ylabel("evaluation return")
-        ax.legend(fontsize=7)
-    fig.tight_layout()
+    handles = {}  # one legend for the figure (the seeds per arm are in table.md)
+    for ax in axes[0]:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(lab.split(" (n=")[0], h)
+    if handles:
+        fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=5, fontsize=8)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
     png = root / "methods.png"
     root.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=110)

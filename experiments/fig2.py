@@ -3,6 +3,7 @@ Walker2d, each task one vmapped sweep (``jaxpre.sweep.run_sweep``), with its tab
 
     python experiments/fig2.py run  --scale gpu [--tasks halfcheetah,hopper,walker2d]
     python experiments/fig2.py run  --scale gpu --ablations          # halfcheetah ablations
+    python experiments/fig2.py run  --scale cpu --ablations --arms paper,mean_x  # a subset
     python experiments/fig2.py run  --scale cpu --tasks halfcheetah  # the CPU version
     python experiments/fig2.py plot --root results/fig2              # figure + docs/RESULTS.md
     python experiments/fig2.py time --scale cpu --task halfcheetah   # project the run time
@@ -128,6 +129,19 @@ ABLATIONS = [
         "values": {"pretrain_updates": 1e5},
     },
 ]
+
+
+def select_ablations(names: str | None) -> list[dict]:
+    """The ablation arms named in ``names`` (comma-separated; None: all), in ABLATIONS'
+    order, with the baseline always among them (every ablation row is read against it)."""
+    if names is None:
+        return list(ABLATIONS)
+    want = {x.strip() for x in names.split(",") if x.strip()}
+    known = [a["name"] for a in ABLATIONS]
+    bad = sorted(want - set(known))
+    if bad:
+        raise SystemExit(f"--arms: unknown ablation arm(s) {bad}; known: {', '.join(known)}")
+    return [a for a in ABLATIONS if a["name"] in want | {"baseline"}]
 
 
 # ------------------------------------------------------------------------------- run
@@ -663,6 +677,11 @@ def main(argv=None) -> None:
         "--total-sim-steps", type=int, default=None, help="run length (default: the scale's)"
     )
     r.add_argument("--ablations", action="store_true", help="the halfcheetah ablation grid instead")
+    r.add_argument(
+        "--arms",
+        default=None,
+        help="with --ablations: comma-separated arms to run (default all; the baseline always)",
+    )
     r.add_argument("--force", action="store_true", help="rerun tasks marked complete")
     r.add_argument(
         "--physics", default=None, help="physics setting (brax, fast, warp; default: the preset's)"
@@ -705,12 +724,14 @@ def main(argv=None) -> None:
     bad = [x for x in tasks if x not in TASKS]
     if bad:
         raise SystemExit(f"unknown task(s) {bad}; known: {', '.join(TASKS)}")
+    if a.arms is not None and not a.ablations:
+        raise SystemExit("--arms selects ablation arms: use it with --ablations")
     if a.ablations:
         run_task(
             "halfcheetah",
             scale,
             root,
-            ABLATIONS,
+            select_ablations(a.arms),
             a.seeds or scale.ablation_seeds,
             a.total_sim_steps,
             out_name="ablations",

@@ -141,6 +141,17 @@ def test_ablation_table(fig2, tmp_path):
     assert (fig2.plot_root(tmp_path / "root")[-1]).name == "ablations.png"
 
 
+def test_a_subset_of_the_ablations_keeps_the_baseline_and_the_grid_order(fig2):
+    names = lambda arms: [a["name"] for a in arms]  # noqa: E731
+    assert names(fig2.select_ablations(None)) == names(fig2.ABLATIONS)
+    assert names(fig2.select_ablations("mean_x, paper")) == ["baseline", "paper", "mean_x"]
+    assert names(fig2.select_ablations("baseline")) == ["baseline"]
+    with pytest.raises(SystemExit, match=r"unknown ablation arm\(s\) \['mean'\]"):
+        fig2.select_ablations("paper,mean")
+    with pytest.raises(SystemExit, match="use it with --ablations"):
+        fig2.main(["run", "--scale", "cpu", "--arms", "paper"])
+
+
 def test_tiny_task_runs_as_one_sweep_reads_its_snapshots_and_is_skipped_once_complete(
     fig2, tmp_path
 ):

@@ -211,13 +211,21 @@ def run_task(
 
     out = root / (out_name or task)
     info_path = out / "fig2.json"
-    if info_path.exists() and not force and json.loads(info_path.read_text()).get("complete"):
-        print(f"{task}: complete in {out}, skipped (--force reruns it)")
-        return out
-    out.mkdir(parents=True, exist_ok=True)
     config, hyper = build(task, scale, total_sim_steps, physics=physics)
     if config_override is not None:
         config = config_override(config)
+    old = json.loads(info_path.read_text()) if info_path.exists() else {}
+    if old.get("complete") and not force:
+        asked = ([a["name"] for a in arms], seeds, config.num_chunks * config.sim_steps_per_chunk)
+        have = ([a["name"] for a in old["arms"]], old["seeds"], old["total_sim_steps"])
+        if asked != have:
+            raise SystemExit(
+                f"{out} holds a complete run of other settings (arms, seeds, steps: {have}; "
+                f"asked {asked}): --force replaces it, or choose another --root"
+            )
+        print(f"{task}: complete in {out}, skipped (--force reruns it)")
+        return out
+    out.mkdir(parents=True, exist_ok=True)
     demo_path = demos_dir / f"{task}.npz"
     demos = demo_format.load(
         demo_path,

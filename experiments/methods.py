@@ -110,14 +110,20 @@ def run_task(task, scale: Scale, root: Path, seeds=None, demos_dir=Path("data/de
 
     out = root / task
     info_path = out / "methods.json"
-    if info_path.exists() and not force and json.loads(info_path.read_text()).get("complete"):
+    seeds = seeds or scale.seeds
+    old = json.loads(info_path.read_text()) if info_path.exists() else {}
+    if old.get("complete") and not force:
+        if old["seeds"] != seeds:
+            raise SystemExit(
+                f"{out} holds a complete run of {old['seeds']} seeds per method, not {seeds}: "
+                "--force replaces it"
+            )
         print(f"{task}: complete in {out}, skipped (--force reruns it)")
         return out
     out.mkdir(parents=True, exist_ok=True)
     config, hyper, s2 = build(task, scale)
     if config_override is not None:
         config = config_override(config)
-    seeds = seeds or scale.seeds
     demo_path, demos = _demos(task, config, demos_dir)
     a = arms()
     info = {

@@ -157,8 +157,9 @@ def test_tiny_task_runs_as_one_sweep_reads_its_snapshots_and_is_skipped_once_com
 ):
     """A task end to end at the GPU scale: one vmapped sweep of both arms; its curves are
     the folded snapshots (evals.csv, at the evaluated actor's step), not the chunk ends,
-    and the final separate evaluation is not part of them; a complete task is skipped.
-    (The CPU scale's curves, from curves.csv, are read in the tests above.)"""
+    and the final separate evaluation is not part of them; a complete task is skipped, and
+    one of other arms or seeds is an error. (The CPU scale's curves, from curves.csv, are
+    read in the tests above.)"""
     demos_dir = tmp_path / "demos"
     demos_dir.mkdir()
     synthetic_demos().save(demos_dir / "halfcheetah.npz")
@@ -188,4 +189,9 @@ def test_tiny_task_runs_as_one_sweep_reads_its_snapshots_and_is_skipped_once_com
     assert stats.compare(steps, curves[0], curves[1])["n_pre"] == 2
     before = (out / "curves.csv").stat().st_mtime_ns
     fig2.run_task("halfcheetah", scale, tmp_path / "root", arms, 2, **kw)  # skipped
+    assert (out / "curves.csv").stat().st_mtime_ns == before
+    # other settings are not mistaken for this complete run: an error, nothing rerun
+    for other_arms, other_seeds in ((arms, 3), (arms[:1], 2)):
+        with pytest.raises(SystemExit, match="complete run of other settings"):
+            fig2.run_task("halfcheetah", scale, tmp_path / "root", other_arms, other_seeds, **kw)
     assert (out / "curves.csv").stat().st_mtime_ns == before

@@ -245,3 +245,8 @@ def test_methods_plot_and_tables_from_curves(tmp_path):
     assert text.count("<!-- BEGIN methods") == 1
     exp.write_results_md(tmp_path / "root", ("halfcheetah",), md)  # replaced, not appended
     assert md.read_text().count("<!-- BEGIN methods") == 1
+    # the complete task is skipped, but not when other seeds are asked for
+    scale = exp.SCALES["cpu"]
+    assert exp.run_task("halfcheetah", scale, tmp_path / "root", seeds=3) == task
+    with pytest.raises(SystemExit, match="complete run of 3 seeds per method, not 4"):
+        exp.run_task("halfcheetah", scale, tmp_path / "root", seeds=4)

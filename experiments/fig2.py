@@ -635,14 +635,7 @@ def plot_root(root: Path, tasks=TASKS) -> list[Path]:
             continue
         _draw(ax, data, arms, task)
     axes[0][0].set_ylabel("evaluation return")
-    handles = {}
-    for ax in axes[0]:
-        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
-            handles.setdefault(lab.split(" (n=")[0], h)
-    if handles:
-        fig.legend(
-            handles.values(), handles.keys(), loc="lower center", ncol=len(handles), fontsize=9
-        )
+    report.figure_legend(fig, axes[0], loc="lower center", fontsize=9)
     fig.suptitle(
         f"DDPG with and without pretraining, mean and 95% bootstrap band over seeds ({root})",
         fontsize=10,

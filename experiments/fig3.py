@@ -521,12 +521,7 @@ def plot_root(root: Path, games=None) -> Path:
         ax.set_xlabel("emulator frames")
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("training episode return")
-    handles = {}
-    for ax in axes[0]:
-        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
-            handles.setdefault(lab.split(" (n=")[0], h)
-    if handles:
-        fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=len(handles))
+    report.figure_legend(fig, axes[0], loc="lower center")
     fig.suptitle(
         f"ACER with and without pretraining, mean and 95% bootstrap band over seeds ({root})",
         fontsize=10,

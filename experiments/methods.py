@@ -297,12 +297,8 @@ def plot_root(root: Path, tasks, results_md: Path | None = fig2.RESULTS_MD) -> l
                 end = fig2._pretrain_end(info, info.get("pretrain_updates", 0))
                 line.set_xdata([end, end])
         ax.set_ylabel("evaluation return")
-    handles = {}  # one legend for the figure (the seeds per arm are in table.md)
-    for ax in axes[0]:
-        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
-            handles.setdefault(lab.split(" (n=")[0], h)
-    if handles:
-        fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=5, fontsize=8)
+    # one legend for the figure (the seeds per arm are in table.md)
+    report.figure_legend(fig, axes[0], loc="lower center", ncol=5, fontsize=8)
     fig.tight_layout(rect=(0, 0.12, 1, 1))
     png = root / "methods.png"
     root.mkdir(parents=True, exist_ok=True)

@@ -101,6 +101,18 @@ def band(curves: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return m, lohi[:, 0], lohi[:, 1]
 
 
+def figure_legend(fig, axes, ncol: int | None = None, **legend_kw) -> None:
+    """One legend for a figure of panels: every label drawn in ``axes`` once, its seed
+    count (`` (n=...)``, which may differ by panel) left out, in ``ncol`` columns (default:
+    one row); none if nothing is labelled."""
+    handles = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(lab.split(" (n=")[0], h)
+    if handles:
+        fig.legend(handles.values(), handles.keys(), ncol=ncol or len(handles), **legend_kw)
+
+
 def replace_block(path: Path, begin: str, end: str, text: str, head: str = "") -> None:
     """Writes ``text`` (which starts with ``begin`` and ends with ``end``) in place of the
     block between those markers in ``path``, or appends it; a new file starts with

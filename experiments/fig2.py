@@ -4,6 +4,8 @@ Walker2d, each task one vmapped sweep (``jaxpre.sweep.run_sweep``), with its tab
     python experiments/fig2.py run  --scale gpu [--tasks halfcheetah,hopper,walker2d]
     python experiments/fig2.py run  --scale gpu --ablations          # halfcheetah ablations
     python experiments/fig2.py run  --scale cpu --ablations --arms paper,mean_x  # a subset
+    python experiments/fig2.py run  --scale cpu --ablations --arms hinge_only \
+        --ablation-dir ablations-terms                  # another subset: its own folder
     python experiments/fig2.py run  --scale cpu --tasks halfcheetah  # the CPU version
     python experiments/fig2.py plot --root results/fig2              # figure + docs/RESULTS.md
     python experiments/fig2.py time --scale cpu --task halfcheetah   # project the run time
@@ -19,7 +21,8 @@ the 'tuned' hyperparameters, lambda_Q = lambda_pi = 1 and the paper's 30,000 pre
 updates (60,000 simulation steps), 8 seeds per arm, and the demonstrations in
 ``data/demos/<task>.npz``.
 
-Outputs, per task, in ``ROOT/<task>/`` (``ROOT/ablations/`` for the ablation grid): the
+Outputs, per task, in ``ROOT/<task>/`` (``ROOT/ablations/`` for the ablation grid, or
+``ROOT/ablations-NAME/`` for a subset run as its own program): the
 sweep's ``curves.csv`` (one row per arm, seed and chunk), ``evals.csv`` (one row per
 evaluation, at the evaluated actor's simulation step), ``summary.csv``, ``manifest.json``
 and ``fig2.json`` (the scale, the arms, the card, the demonstrations' return, where
@@ -28,7 +31,7 @@ skipped (``--force`` reruns it from the start); a task cut short keeps whatever 
 wrote, and running it again continues from its last checkpoint (``Scale.checkpoint_every``
 chunks apart; the sweep's ``resume``). ``plot``
 reads only those files (numpy, matplotlib), writes ``ROOT/fig2.png`` (and
-``ROOT/ablations/ablations.png``) and the tables between markers in ``docs/RESULTS.md``.
+``ablations.png`` in each ablation folder) and the tables between markers in ``docs/RESULTS.md``.
 The statistics are ``jaxpre.stats.compare``; reading the evaluations is ``load_curves``
 alone, so a change of the files' columns touches one function.
 
@@ -42,6 +45,7 @@ import csv
 import dataclasses
 import json
 import math
+import re
 import sys
 import textwrap
 import time
@@ -501,10 +505,18 @@ def tables_markdown(root: Path, tasks=TASKS) -> str:
     return "\n".join(lines) + "\n"
 
 
-def ablation_markdown(root: Path) -> str:
+def ablation_dirs(root: Path) -> list[Path]:
+    """The ablation programs under ``root``: ``ROOT/ablations`` and any ``ROOT/ablations-*``
+    (a subset of the grid run as its own program, ``run --ablations --ablation-dir``)."""
+    found = [d for d in sorted(root.glob("ablations-*")) if (d / "fig2.json").exists()]
+    return [root / "ablations", *found]
+
+
+def ablation_markdown(root: Path, d: Path | None = None) -> str:
+    """The table of one ablation program (``d``; default ``ROOT/ablations``)."""
     from jaxpre import stats
 
-    d = root / "ablations"
+    d = root / "ablations" if d is None else d
     data = load_task(d)
     if data is None:
         return "Not yet run (`make fig2-ablations`).\n"
@@ -566,16 +578,18 @@ markers is regenerated, the rest is kept.
 
 def write_results_md(root: Path, path: Path = RESULTS_MD, tasks=TASKS, ablations=None) -> None:
     """Replace (or append) this root's block of ``path`` between its markers. ``ablations``
-    (default: for the GPU root, or where ``ROOT/ablations`` exists) adds the ablation table."""
+    (default: for the GPU root, or where an ablation folder exists) adds the ablation tables."""
     if ablations is None:
-        ablations = str(root) == SCALES["gpu"].root or (root / "ablations").is_dir()
+        gpu_root = str(root) == SCALES["gpu"].root
+        ablations = gpu_root or any(d.is_dir() for d in ablation_dirs(root))
     title = {
         "results/fig2": "At the paper's scale (GPU, `make fig2`)",
         "results/fig2-cpu": "CPU version (`make fig2-cpu ENV=...`)",
     }.get(str(root), f"`{root}`")
     block = [f"<!-- BEGIN fig2 {root} -->", f"## {title}", "", tables_markdown(root, tasks)]
     if ablations:
-        block += [f"### Ablations ({root}/ablations)", "", ablation_markdown(root)]
+        for d in ablation_dirs(root):
+            block += [f"### Ablations ({d})", "", ablation_markdown(root, d)]
     block.append(f"<!-- END fig2 {root} -->")
     text = "\n".join(block) + "\n"
     report.replace_block(
@@ -647,16 +661,19 @@ def plot_root(root: Path, tasks=TASKS) -> list[Path]:
     plt.close(fig)
     written.append(out)
 
-    data = load_task(root / "ablations")
-    if data is not None:
+    for d in ablation_dirs(root):
+        data = load_task(d)
+        if data is None:
+            continue
         fig, ax = plt.subplots(figsize=(8, 5))
         cmap = plt.get_cmap("tab10")
         arms = [(a["name"], a.get("label", a["name"]), cmap(i)) for i, a in enumerate(data["arms"])]
-        _draw(ax, data, arms, "halfcheetah ablations")
+        title = "halfcheetah ablations" + ("" if d.name == "ablations" else f" ({d.name})")
+        _draw(ax, data, arms, title)
         ax.set_ylabel("evaluation return")
         ax.legend(fontsize=7)
         fig.tight_layout()
-        out = root / "ablations" / "ablations.png"
+        out = d / "ablations.png"
         fig.savefig(out, dpi=110)
         plt.close(fig)
         written.append(out)
@@ -682,6 +699,12 @@ def main(argv=None) -> None:
         "--arms",
         default=None,
         help="with --ablations: comma-separated arms to run (default all; the baseline always)",
+    )
+    r.add_argument(
+        "--ablation-dir",
+        default="ablations",
+        help="with --ablations: the folder under ROOT (ablations or ablations-NAME; another "
+        "subset of the grid is another program, so it needs a folder of its own)",
     )
     r.add_argument("--force", action="store_true", help="rerun tasks marked complete")
     r.add_argument(
@@ -727,6 +750,13 @@ def main(argv=None) -> None:
         raise SystemExit(f"unknown task(s) {bad}; known: {', '.join(TASKS)}")
     if a.arms is not None and not a.ablations:
         raise SystemExit("--arms selects ablation arms: use it with --ablations")
+    if a.ablation_dir != "ablations" and not (
+        a.ablations and re.fullmatch(r"ablations-[A-Za-z0-9_]+", a.ablation_dir)
+    ):
+        raise SystemExit(
+            "--ablation-dir is a folder name ablations-NAME (NAME: letters, digits, _), "
+            "used with --ablations"
+        )
     if a.ablations:
         run_task(
             "halfcheetah",
@@ -735,7 +765,7 @@ def main(argv=None) -> None:
             select_ablations(a.arms),
             a.seeds or scale.ablation_seeds,
             a.total_sim_steps,
-            out_name="ablations",
+            out_name=a.ablation_dir,
             force=a.force,
             progress=not a.no_progress,
             physics=a.physics,

@@ -223,3 +223,27 @@ def test_tiny_task_runs_as_one_sweep_reads_its_snapshots_and_is_skipped_once_com
         with pytest.raises(SystemExit, match="complete run of other settings"):
             fig2.run_task("halfcheetah", scale, tmp_path / "root", other_arms, other_seeds, **kw)
     assert (out / "curves.csv").stat().st_mtime_ns == before
+
+
+def test_pretrain_actions_metrics_table_and_arguments():
+    pa = load_experiment("pretrain_actions")
+    acts = np.array([[1.0, -0.5], [0.995, 0.0]])
+    m = pa.action_metrics([10.0, 20.0], acts, [[1.0, 0.0]], [[0.0, 2.0]])
+    # |a| = 1, .5, .995, 0; two of four above 0.99; distance 1 + 4
+    assert m == {
+        "return": 15.0,
+        "mean_abs_action": 2.495 / 4,
+        "saturated": 0.5,
+        "sq_dist_to_expert": 5.0,
+    }
+    runs = [{**m, "return": r} for r in (1.0, 2.0, 3.0)]
+    assert "| ddpg | 2 [1, 3] | 0.62 [0.62, 0.62] | 0.50 [0.50, 0.50] | 5.00 [5.00, 5.00] |" in (
+        pa.table({"runs": {"ddpg": runs}})
+    )
+    for argv, msg in (
+        (["--arms", "ddpg,dagger"], "unknown"),
+        (["--sim-steps", "60000"], "inside pretraining"),
+        (["--seeds", "1"], "seeds must be >= 2"),
+    ):
+        with pytest.raises(SystemExit, match=msg):
+            pa.main(argv)

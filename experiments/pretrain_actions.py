@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+DEMOS = Path(__file__).resolve().parent.parent / "data" / "demos"
 
 ARMS = {
     "ddpg": {"pretrain_updates": 0.0},
@@ -50,7 +51,7 @@ def measure(task: str, sim_steps: int, arm: str, seed: int, run_dir: Path) -> di
         total_sim_steps=sim_steps,
         eval_every_steps=0,
     )
-    path = Path("data/demos") / f"{task}.npz"
+    path = DEMOS / f"{task}.npz"
     demos = demo_format.load(
         path, env=make_env(task, backend=cfg.backend), segment_length=cfg.demo_segment_length
     )
@@ -114,6 +115,11 @@ def main(argv=None):
         raise SystemExit(f"--arms: unknown {bad}; known: {list(ARMS)}")
     if args.sim_steps >= 2 * 30_000:
         raise SystemExit("--sim-steps must end inside pretraining (< 60,000 at 2 steps/update)")
+    if not (DEMOS / f"{args.task}.npz").exists():
+        have = sorted(x.stem for x in DEMOS.glob("*.npz"))
+        raise SystemExit(f"--task {args.task}: no data/demos/{args.task}.npz (have: {have})")
+    if args.sim_steps < 1:
+        raise SystemExit("--sim-steps must be >= 1")
     if args.seeds < 2:
         raise SystemExit("--seeds must be >= 2 (the table's intervals are over seeds)")
     out = Path(args.out or f"runs/pretrain_actions-{args.task}.json")

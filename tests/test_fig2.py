@@ -244,6 +244,7 @@ def test_pretrain_actions_metrics_table_and_arguments():
         (["--arms", "ddpg,dagger"], "unknown"),
         (["--sim-steps", "60000"], "inside pretraining"),
         (["--seeds", "1"], "seeds must be >= 2"),
+        (["--task", "ant"], "no data/demos/ant.npz"),
     ):
         with pytest.raises(SystemExit, match=msg):
             pa.main(argv)

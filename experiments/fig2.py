@@ -293,26 +293,37 @@ def time_task(task: str, scale: Scale, chunks: int = 2, seeds: int | None = None
     """Time the compiled chunk and evaluation of the full program (both arms x seeds) on this
     machine and project the whole run's wall time (the sweep's vmapped ``lax.cond`` computes
     the pretraining branch for every run, so every chunk costs about the same)."""
-    import jax
-    import jax.numpy as jnp
-
     from jaxpre.agents.ddpg import demo_arrays
     from jaxpre.demos import format as demo_format
     from jaxpre.envs.brax import make_env
-    from jaxpre.sweep import batch_hyper, make_program, run_keys
 
-    seeds = seeds or scale.seeds
     config, hyper = build(task, scale)
     demos = demo_format.load(
         Path("data/demos") / f"{task}.npz",
         env=make_env(task, backend=config.backend),
         segment_length=config.demo_segment_length,
     )
-    n = len(ARMS) * seeds
-    prog = make_program(config, demos, n)
-    h = batch_hyper(hyper, [a["values"] for a in ARMS for _ in range(seeds)])
-    k_init, k_eval = run_keys([s for _ in ARMS for s in range(seeds)])
+    points = [a["values"] for a in ARMS]
     arrays = demo_arrays(demos, config)
+    return time_program(task, config, hyper, demos, arrays, points, seeds or scale.seeds,
+                        scale.eval_every, chunks)  # fmt: skip
+
+
+def time_program(
+    task: str, config, hyper, demos, arrays, points: list, seeds: int, eval_every: int, chunks: int
+) -> dict:
+    """Time one sweep program (``points`` x ``seeds`` runs vmapped): its first chunk (the
+    compile), ``chunks`` more, and with ``eval_every`` the separate evaluation (the folded one
+    is inside the chunks); prints and returns them with the whole run's projected wall time."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxpre.sweep import batch_hyper, make_program, run_keys
+
+    n = len(points) * seeds
+    prog = make_program(config, demos, n)
+    h = batch_hyper(hyper, [p for p in points for _ in range(seeds)])
+    k_init, k_eval = run_keys([s for _ in points for s in range(seeds)])
     t = time.perf_counter()
     state = prog.init(k_init, h)
     state, m = prog.chunk(state, h, arrays)
@@ -325,14 +336,14 @@ def time_task(task: str, scale: Scale, chunks: int = 2, seeds: int | None = None
     chunk_s = (time.perf_counter() - t) / chunks
     eval_s = compile_eval = 0.0
     n_evals = 0
-    if scale.eval_every:  # the separate evaluation (the folded one is inside the chunks)
+    if eval_every:
         t = time.perf_counter()
         jax.block_until_ready(prog.evaluate(state.actor, prog.chunk_keys(k_eval, jnp.int32(0))))
         compile_eval = time.perf_counter() - t
         t = time.perf_counter()
         jax.block_until_ready(prog.evaluate(state.actor, prog.chunk_keys(k_eval, jnp.int32(1))))
         eval_s = time.perf_counter() - t
-        n_evals = -(-config.num_chunks // scale.eval_every)
+        n_evals = -(-config.num_chunks // eval_every)
     total = compile_chunk + compile_eval + config.num_chunks * chunk_s + n_evals * eval_s
     out = {
         "task": task,

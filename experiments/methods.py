@@ -167,47 +167,15 @@ def time_task(task: str, scale: Scale, chunks: int = 2) -> dict:
     """Time the compiled chunk (and separate evaluation) of the full program (every method
     x seeds) here and project the whole run's wall time (vmapped, both branches of the
     pretraining cond run at every update, so every chunk costs about the same)."""
-    import jax
-    import jax.numpy as jnp
-
     from jaxpre.agents.ddpg import demo_arrays
-    from jaxpre.sweep import batch_hyper, expand_grid, make_program, run_keys
+    from jaxpre.sweep import expand_grid
 
     config, hyper, s2 = build(task, scale)
     _, demos = _demos(task, config, Path("data/demos"))
     _, points = expand_grid([x["values"] for x in arms()], hyper)
-    n = len(points) * scale.seeds
-    prog = make_program(config, demos, n)
-    h = batch_hyper(hyper, [p for p in points for _ in range(scale.seeds)])
-    k_init, k_eval = run_keys([s for _ in points for s in range(scale.seeds)])
     arrays = demo_arrays(demos, config, "ddpgfd")
-    t = time.perf_counter()
-    state = prog.init(k_init, h)
-    state, m = prog.chunk(state, h, arrays)
-    jax.block_until_ready(m)
-    compile_chunk = time.perf_counter() - t
-    t = time.perf_counter()
-    for _ in range(chunks):
-        state, m = prog.chunk(state, h, arrays)
-    jax.block_until_ready(m)
-    chunk_s = (time.perf_counter() - t) / chunks
-    eval_s = compile_eval = 0.0
-    n_evals = 0
-    if s2.eval_every:
-        t = time.perf_counter()
-        jax.block_until_ready(prog.evaluate(state.actor, prog.chunk_keys(k_eval, jnp.int32(0))))
-        compile_eval = time.perf_counter() - t
-        t = time.perf_counter()
-        jax.block_until_ready(prog.evaluate(state.actor, prog.chunk_keys(k_eval, jnp.int32(1))))
-        eval_s = time.perf_counter() - t
-        n_evals = -(-config.num_chunks // s2.eval_every)
-    total = compile_chunk + compile_eval + config.num_chunks * chunk_s + n_evals * eval_s
-    out = {"task": task, "runs": n, "card": fig2._card(),
-           "chunk_sim_steps": config.sim_steps_per_chunk, "chunk_s": chunk_s, "eval_s": eval_s,
-           "compile_s": compile_chunk + compile_eval, "chunks": config.num_chunks,
-           "evaluations": n_evals, "projected_s": total}  # fmt: skip
-    print(json.dumps(out, indent=2))
-    return out
+    return fig2.time_program(task, config, hyper, demos, arrays, points, scale.seeds,
+                             s2.eval_every, chunks)  # fmt: skip
 
 
 # ------------------------------------------------------------------------ statistics

@@ -225,6 +225,30 @@ def test_tiny_task_runs_as_one_sweep_reads_its_snapshots_and_is_skipped_once_com
     assert (out / "curves.csv").stat().st_mtime_ns == before
 
 
+def test_time_program_times_one_sweep_program_and_projects_its_wall_time(fig2, capsys):
+    """``fig2.py time`` and ``methods.py time`` share this: the program of points x seeds,
+    its compile apart, and a projection that adds the compile, every chunk and every
+    separate evaluation."""
+    from jaxpre.agents.ddpg import demo_arrays
+    from jaxpre.agents.ddpg_config import PRESETS
+
+    demos = synthetic_demos()
+    points = [{"pretrain_updates": 0.0}, {"pretrain_updates": 70.0}]
+    for eval_every in (0, 2):
+        out = fig2.time_program(
+            "toy", TOY_DDPG, PRESETS["tuned"], demos, demo_arrays(demos, TOY_DDPG), points, 2,
+            eval_every, 1,
+        )  # fmt: skip
+        assert out["runs"] == 4 and out["chunks"] == TOY_DDPG.num_chunks
+        assert out["chunk_s"] > 0 and out["compile_s"] > 0
+        assert out["evaluations"] == (0 if eval_every == 0 else -(-TOY_DDPG.num_chunks // 2))
+        assert (out["eval_s"] > 0) == (eval_every > 0)
+        projected = out["compile_s"] + out["chunks"] * out["chunk_s"]
+        projected += out["evaluations"] * out["eval_s"]
+        assert out["projected_s"] == pytest.approx(projected)
+        assert json.loads(capsys.readouterr().out) == out
+
+
 def test_pretrain_actions_metrics_table_and_arguments():
     pa = load_experiment("pretrain_actions")
     acts = np.array([[1.0, -0.5], [0.995, 0.0]])

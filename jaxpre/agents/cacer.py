@@ -37,7 +37,13 @@ from flax import struct
 from jaxpre import losses
 from jaxpre.agents.cacer_config import CACERConfig, CACERHyper
 from jaxpre.agents.ddpg import DDPG, _adam_step, _clip, _demo_sampler, demo_arrays
-from jaxpre.agents.eval_slots import EvalSlots, compact_records, eval_record, eval_slots_init
+from jaxpre.agents.eval_slots import (
+    EvalSlots,
+    chunk_eval_metrics,
+    eval_record,
+    eval_slots_init,
+    train_return_metrics,
+)
 from jaxpre.envs.brax import VecEnv, make_env
 from jaxpre.finite import all_finite
 from jaxpre.networks import GaussianPolicy, SDNCritic
@@ -352,23 +358,16 @@ class CACER:
         state, (stats, aux) = jax.lax.scan(
             body, state, None, length=self.config.iterations_per_chunk
         )
-        folded = {}
-        if self.config.eval_slots:
-            ev = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), stats.pop("eval"))
-            rec = compact_records(ev, self.config.eval_records_per_chunk)
-            folded = {f"folded_{k}": v for k, v in rec.items()}
-            folded["evals_completed"] = jnp.sum(rec["valid"])
-            folded["evals_skipped"] = state.evals.skipped
+        ev = stats.pop("eval", None)  # [iterations, rollout_len, S]: one record per env step
+        if ev is not None:
+            ev = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), ev)
+        folded = chunk_eval_metrics(ev, state.evals, self.config.eval_records_per_chunk)
         metrics = {k: jnp.mean(v) for k, v in aux.items()}
-        episodes = jnp.sum(stats["episodes"])
         metrics.update(
             params_finite=all_finite((state.actor, state.critic, state.avg_actor)),
             sim_steps=state.sim_steps,
             train_steps=state.train_steps,
-            train_episodes=episodes,
-            train_return=jnp.where(
-                episodes > 0, jnp.sum(stats["return_sum"]) / jnp.maximum(episodes, 1.0), jnp.nan
-            ),
+            **train_return_metrics(stats),
             **folded,
         )
         return state, metrics

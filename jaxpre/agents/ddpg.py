@@ -36,10 +36,11 @@ from jaxpre import losses
 from jaxpre.agents.ddpg_config import DDPGConfig, DDPGHyper
 from jaxpre.agents.eval_slots import (
     EvalSlots,
-    compact_records,
+    chunk_eval_metrics,
     eval_record,
     eval_slots_init,
     eval_snapshot,
+    train_return_metrics,
 )
 from jaxpre.demo_transitions import demo_transitions
 from jaxpre.envs.brax import VecEnv, make_env
@@ -386,26 +387,19 @@ class DDPG:
         state, (stats, aux) = jax.lax.scan(
             body, state, None, length=self.config.iterations_per_chunk
         )
-        folded = {}
-        if self.config.eval_slots:
-            rec = compact_records(stats.pop("eval"), self.config.eval_records_per_chunk)
-            folded = {f"folded_{k}": v for k, v in rec.items()}
-            folded["evals_completed"] = jnp.sum(rec["valid"])
-            folded["evals_skipped"] = state.evals.skipped
+        folded = chunk_eval_metrics(
+            stats.pop("eval", None), state.evals, self.config.eval_records_per_chunk
+        )
         n_learn = jnp.maximum(jnp.sum(aux["learning"]), 1.0)
         metrics = {
             k: jnp.sum(v * aux["learning"]) / n_learn for k, v in aux.items() if k != "learning"
         }
-        episodes = jnp.sum(stats["episodes"])
         nets = (state.actor, state.critic, state.target_actor, state.target_critic)
         metrics.update(
             params_finite=all_finite(nets),
             sim_steps=state.sim_steps,
             train_steps=state.train_steps,
-            train_episodes=episodes,
-            train_return=jnp.where(
-                episodes > 0, jnp.sum(stats["return_sum"]) / jnp.maximum(episodes, 1.0), jnp.nan
-            ),
+            **train_return_metrics(stats),
             **folded,
         )
         return state, metrics

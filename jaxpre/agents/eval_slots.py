@@ -1,6 +1,7 @@
 """The folded evaluation's slots: snapshots of the actor evaluated in the training's own
 batched physics calls (``DDPGConfig.eval_every_steps``), as pure functions on ``EvalSlots``,
-and ``folded_rows``, the host rows of the evaluations a chunk completed."""
+``chunk_eval_metrics``, what a chunk reports of them, and ``folded_rows``, the host rows of
+the evaluations a chunk completed."""
 
 from __future__ import annotations
 
@@ -127,6 +128,28 @@ def compact_records(records: dict, size: int) -> dict:
         "train_steps": pack(records["train_steps"], -1),
         "return": pack(records["return"], jnp.nan),
     }
+
+
+def chunk_eval_metrics(records: dict | None, evals: EvalSlots, size: int) -> dict:
+    """A chunk's folded-evaluation metrics, as both agents' ``chunk`` report them: the
+    ``[T, S]`` records of its iterations compacted to ``size`` (``folded_*``, for
+    ``folded_rows``), how many evaluations completed and how many snapshots were skipped so
+    far; none when the evaluation is off (``records`` None)."""
+    if records is None:
+        return {}
+    rec = compact_records(records, size)
+    out = {f"folded_{k}": v for k, v in rec.items()}
+    out["evals_completed"] = jnp.sum(rec["valid"])
+    out["evals_skipped"] = evals.skipped
+    return out
+
+
+def train_return_metrics(stats: dict) -> dict:
+    """The chunk's training episodes and their mean undiscounted return (NaN when none
+    ended), from the per-iteration ``episodes`` and ``return_sum`` sums."""
+    episodes = jnp.sum(stats["episodes"])
+    mean = jnp.sum(stats["return_sum"]) / jnp.maximum(episodes, 1.0)
+    return {"train_episodes": episodes, "train_return": jnp.where(episodes > 0, mean, jnp.nan)}
 
 
 def folded_rows(metrics: dict, kind: str = "folded") -> list[dict]:

@@ -6,6 +6,8 @@ Walker2d, each task one vmapped sweep (``jaxpre.sweep.run_sweep``), with its tab
     python experiments/fig2.py run  --scale cpu --ablations --arms paper,mean_x  # a subset
     python experiments/fig2.py run  --scale cpu --ablations --arms hinge_only \
         --ablation-dir ablations-terms                  # another subset: its own folder
+    python experiments/fig2.py run  --scale cpu --ablations --tasks hopper --arms paper \
+        --ablation-dir ablations-hopper                 # another task's grid: its own folder
     python experiments/fig2.py run  --scale cpu --tasks halfcheetah  # the CPU version
     python experiments/fig2.py plot --root results/fig2              # figure + docs/RESULTS.md
     python experiments/fig2.py time --scale cpu --task halfcheetah   # project the run time
@@ -523,6 +525,12 @@ def ablation_dirs(root: Path) -> list[Path]:
     return [root / "ablations", *found]
 
 
+def _ablation_task(data: dict) -> str:
+    """The task of an ablation program (its fig2.json's; halfcheetah, the grid's task, for
+    folders written before other tasks had ablations)."""
+    return data["info"].get("task", "halfcheetah")
+
+
 def ablation_markdown(root: Path, d: Path | None = None) -> str:
     """The table of one ablation program (``d``; default ``ROOT/ablations``)."""
     from jaxpre import stats
@@ -533,7 +541,7 @@ def ablation_markdown(root: Path, d: Path | None = None) -> str:
         return "Not yet run (`make fig2-ablations`).\n"
     labels = {a["name"]: a.get("label", a["name"]) for a in data["arms"]}
     lines = [
-        f"halfcheetah. {_settings_line(data['info'], data)} "
+        f"{_ablation_task(data)}. {_settings_line(data['info'], data)} "
         f"Figure: [`{d}/ablations.png`](../{d}/ablations.png).",
         "",
         "| arm | seeds | final return [95% CI] | AUC [95% CI] | efficiency factor vs the "
@@ -679,7 +687,9 @@ def plot_root(root: Path, tasks=TASKS) -> list[Path]:
         fig, ax = plt.subplots(figsize=(8, 5))
         cmap = plt.get_cmap("tab10")
         arms = [(a["name"], a.get("label", a["name"]), cmap(i)) for i, a in enumerate(data["arms"])]
-        title = "halfcheetah ablations" + ("" if d.name == "ablations" else f" ({d.name})")
+        title = f"{_ablation_task(data)} ablations" + (
+            "" if d.name == "ablations" else f" ({d.name})"
+        )
         _draw(ax, data, arms, title)
         ax.set_ylabel("evaluation return")
         ax.legend(fontsize=7)
@@ -699,13 +709,22 @@ def main(argv=None) -> None:
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run tasks (one vmapped sweep each); finished ones are skipped")
     r.add_argument("--scale", choices=sorted(SCALES), default="gpu")
-    r.add_argument("--tasks", default=",".join(TASKS), help="comma-separated tasks")
+    r.add_argument(
+        "--tasks",
+        default=None,
+        help="comma-separated tasks (default all; with --ablations one task, default halfcheetah)",
+    )
     r.add_argument("--root", default=None, help="output root (default: the scale's)")
     r.add_argument("--seeds", type=int, default=None, help="seeds per arm (default: the scale's)")
     r.add_argument(
         "--total-sim-steps", type=int, default=None, help="run length (default: the scale's)"
     )
-    r.add_argument("--ablations", action="store_true", help="the halfcheetah ablation grid instead")
+    r.add_argument(
+        "--ablations",
+        action="store_true",
+        help="the ablation grid instead (halfcheetah, the paper's; another task needs "
+        "--ablation-dir ablations-NAME)",
+    )
     r.add_argument(
         "--arms",
         default=None,
@@ -755,7 +774,7 @@ def main(argv=None) -> None:
         return
     scale = SCALES[a.scale]
     root = Path(a.root or scale.root)
-    tasks = [x.strip() for x in a.tasks.split(",") if x.strip()]
+    tasks = [x.strip() for x in (a.tasks or ",".join(TASKS)).split(",") if x.strip()]
     bad = [x for x in tasks if x not in TASKS]
     if bad:
         raise SystemExit(f"unknown task(s) {bad}; known: {', '.join(TASKS)}")
@@ -769,8 +788,16 @@ def main(argv=None) -> None:
             "used with --ablations"
         )
     if a.ablations:
+        task = "halfcheetah" if a.tasks is None else tasks[0]
+        if len(tasks) != 1:
+            raise SystemExit(f"--ablations runs one task's grid at a time, got --tasks {a.tasks}")
+        if task != "halfcheetah" and a.ablation_dir == "ablations":
+            raise SystemExit(
+                f"{root / 'ablations'} is halfcheetah's grid: name {task}'s program's folder "
+                f"with --ablation-dir ablations-NAME (e.g. ablations-{task})"
+            )
         run_task(
-            "halfcheetah",
+            task,
             scale,
             root,
             select_ablations(a.arms),

@@ -145,7 +145,8 @@ def test_each_ablation_program_gets_its_table_and_figure(fig2, tmp_path):
     """Subsets of the grid run as separate programs (ROOT/ablations, ROOT/ablations-NAME):
     each gets its own section and figure; a folder without fig2.json is not one."""
     root = tmp_path / "root"
-    for name, pre in (("ablations", PRE), ("ablations-terms", BASE)):
+    programs = (("ablations", PRE, None), ("ablations-terms", BASE, "hopper"))
+    for name, pre, task in programs:
         _write_task(root / name, STEPS, {0: BASE, 1: pre})
         info = json.loads((root / name / "fig2.json").read_text())
         other = "paper" if name == "ablations" else "hinge_only"
@@ -153,20 +154,30 @@ def test_each_ablation_program_gets_its_table_and_figure(fig2, tmp_path):
             {"name": "baseline", "label": "DDPG", "point": 0},
             {"name": other, "label": other, "point": 1},
         ]
+        if task:  # folders of other tasks name theirs; older ones are halfcheetah's
+            info["task"] = task
         (root / name / "fig2.json").write_text(json.dumps(info))
     (root / "ablations-empty").mkdir()
     assert fig2.ablation_dirs(root) == [root / "ablations", root / "ablations-terms"]
     md = tmp_path / "RESULTS.md"
     fig2.write_results_md(root, md)
     text = md.read_text()
-    assert f"### Ablations ({root}/ablations)\n" in text
-    assert f"### Ablations ({root}/ablations-terms)\n" in text
+    assert f"### Ablations ({root}/ablations)\n\nhalfcheetah. " in text
+    assert f"### Ablations ({root}/ablations-terms)\n\nhopper. " in text
     assert "| paper | 2 | 8 [8, 8] |" in text and "| hinge_only | 2 | 7 [6, 8] |" in text
     pngs = [p.relative_to(root).as_posix() for p in fig2.plot_root(root)]
     assert "ablations/ablations.png" in pngs and "ablations-terms/ablations.png" in pngs
     for bad in (["--ablation-dir", "x"], ["--ablations", "--ablation-dir", "ablations-a/b"]):
         with pytest.raises(SystemExit, match="ablation-dir is a folder name"):
             fig2.main(["run", "--scale", "cpu", *bad])
+    # another task's grid: one task at a time, in a folder of its own
+    for bad, msg in (
+        (["--tasks", "hopper,walker2d"], "one task's grid at a time"),
+        (["--tasks", "hopper"], "is halfcheetah's grid: name hopper's"),
+        (["--tasks", "ant", "--ablation-dir", "ablations-ant"], r"unknown task\(s\) \['ant'\]"),
+    ):
+        with pytest.raises(SystemExit, match=msg):
+            fig2.main(["run", "--scale", "cpu", "--ablations", *bad])
 
 
 def test_a_subset_of_the_ablations_keeps_the_baseline_and_the_grid_order(fig2):

@@ -629,6 +629,26 @@ def _pretrain_end(info: dict, updates: float = PRETRAIN_UPDATES) -> float | None
     return updates * ratio + info.get("learning_starts", 0)
 
 
+def pretrain_lines(data: dict, arms_to_draw) -> list[tuple[float, str, str]]:
+    """``(step, colour, label)`` of where each drawn arm's pretraining ends: one black line
+    at the paper's length, a line in the arm's colour for another length (the length
+    ablation), none for an arm without pretraining or one that ends past the last step."""
+    info, x = data["info"], data["steps"]
+    base = info.get("base_hyper", {}).get("pretrain_updates", PRETRAIN_UPDATES)
+    values = {a["name"]: a.get("values", {}) for a in info.get("arms") or ARMS}
+    lines = []
+    for name, label, color in arms_to_draw:
+        updates = values.get(name, {}).get("pretrain_updates", base)
+        end = _pretrain_end(info, updates) if updates > 0 else None
+        if end is None or name not in data["curves"] or (len(x) and end > x[-1]):
+            continue
+        if updates != PRETRAIN_UPDATES:
+            lines.append((end, color, f"{label}: pretraining ends"))
+        elif (end, "black", "pretraining ends") not in lines:
+            lines.append((end, "black", "pretraining ends"))
+    return lines
+
+
 def _draw(ax, data, arms_to_draw, title):
     info = data["info"]
     x = data["steps"]
@@ -639,9 +659,8 @@ def _draw(ax, data, arms_to_draw, title):
         m, lo, hi = _band(c)
         ax.plot(x, m, color=color, label=f"{label} (n={len(c)})", lw=1.5)
         ax.fill_between(x, lo, hi, color=color, alpha=0.2, lw=0)
-    end = _pretrain_end(info)
-    if end is not None:
-        ax.axvline(end, color="black", ls="--", lw=1, label="pretraining ends")
+    for end, color, label in pretrain_lines(data, arms_to_draw):
+        ax.axvline(end, color=color, ls="--", lw=1, label=label)
     if "demo_return" in info:
         ax.axhline(info["demo_return"], color="saddlebrown", ls="--", lw=1, label="demonstrations")
     ax.set_title(title + ("" if info.get("complete", True) else " (partial)"))

@@ -180,6 +180,27 @@ def test_each_ablation_program_gets_its_table_and_figure(fig2, tmp_path):
             fig2.main(["run", "--scale", "cpu", "--ablations", *bad])
 
 
+def test_pretraining_ends_where_each_arm_stops(fig2):
+    """The figure's vertical lines: one black line for the paper's length, however many arms
+    use it; an arm of another length gets its own, in its colour; none for the baseline or
+    past the last evaluation."""
+    arms = [fig2.ARMS[0], *[a for a in fig2.ABLATIONS if a["name"] != "baseline"]]
+    info = {"sim_steps_per_update": 2.0, "learning_starts": 64, "arms": arms,
+            "base_hyper": {"pretrain_updates": 30000.0}}  # fmt: skip
+    data = {"info": info, "steps": np.arange(1, 9) * 10_000, "curves": {}}
+    draw = [(a["name"], a["label"], f"C{i}") for i, a in enumerate(arms)]
+    data["curves"] = {a["name"]: None for a in arms}
+    lines = fig2.pretrain_lines(data, draw)
+    colour = {a["name"]: f"C{i}" for i, a in enumerate(arms)}
+    assert lines == [
+        (60_064.0, "black", "pretraining ends"),
+        (20_064.0, colour["pretrain_10k"], "10k pretraining updates: pretraining ends"),
+    ]  # 100k updates end at 200,064, past the last evaluation
+    del data["curves"]["pretrain_10k"]  # an arm without curves draws nothing
+    assert fig2.pretrain_lines(data, draw) == lines[:1]
+    assert fig2.pretrain_lines(data, draw[:1]) == []  # the baseline alone
+
+
 def test_a_subset_of_the_ablations_keeps_the_baseline_and_the_grid_order(fig2):
     names = lambda arms: [a["name"] for a in arms]  # noqa: E731
     assert names(fig2.select_ablations(None)) == names(fig2.ABLATIONS)

@@ -9,7 +9,7 @@ BACKEND ?= mjx
 OUTDIR  ?= runs
 
 .PHONY: install test lint format quickstart demos demos-all demos-atari acer-paper bench \
-        bench-ddpg bench-acer bench-acer-layout bench-sweep bench-eval bench-physics bench-peers faithfulness sweep-paper fig2 \
+        bench-ddpg bench-acer bench-acer-layout bench-sweep bench-eval bench-gate bench-physics bench-peers faithfulness sweep-paper fig2 \
         fig2-ablations fig2-plot fig2-cpu fig3 fig3-cpu fig3-plot methods methods-cpu clean
 
 install: $(STAMP)
@@ -144,6 +144,11 @@ bench-sweep: $(STAMP)
 # into training, separate, and none.
 bench-eval: $(STAMP)
 	$(BIN)/python experiments/bench_eval.py
+
+# What the sweep's pretraining gate saves: Figure 2's program past pretraining, gated against
+# the per-run select alone (README "Pretraining"); JSON to results/bench/gate-CARD.json.
+bench-gate: $(STAMP)
+	$(BIN)/python experiments/bench_gate.py --scale gpu --seeds 8 --reps 3
 
 # The physics settings (brax, fast, warp) side by side: env-only and DDPG steps/s at 128, 1024
 # and 4096 envs, with the solver's share of a step; JSON to results/bench/physics-CARD.json.

@@ -319,6 +319,15 @@ class SweepProgram:
         return jax.device_put(tree, sh) if sh is not None else tree
 
 
+def any_pretraining(state, hyper) -> jax.Array:
+    """Whether any run of a batch (``state``, ``hyper`` with a leading run axis) is still
+    pretraining at the start of a chunk, as one unbatched bool. ``train_steps`` only grows,
+    so a batch that is past pretraining at a chunk's start stays past it for the whole chunk:
+    under this cond the chunk skips the expert loss that the vmapped per-run cond (a select)
+    would compute for every run (``DDPG.update``)."""
+    return jnp.any(state.train_steps < hyper.pretrain_updates)
+
+
 def make_program(
     config: DDPGConfig, demos=None, batch: int = 1, devices=None, agent: DDPG | None = None
 ) -> SweepProgram:
@@ -336,7 +345,8 @@ def make_program(
         return jax.vmap(agent.init)(keys, hyper)
 
     def chunk(state, hyper, arrays):
-        return jax.vmap(agent.chunk, in_axes=(0, 0, None))(state, hyper, arrays)
+        gate = any_pretraining(state, hyper) if agent.with_demos else None
+        return jax.vmap(agent.chunk, in_axes=(0, 0, None, None))(state, hyper, arrays, gate)
 
     def masked_chunk(state, hyper, arrays, frozen):
         return freeze_diverged(state, *chunk(state, hyper, arrays), frozen)

@@ -178,6 +178,62 @@ def test_no_pretraining_point_is_the_baseline(swept, separate):
         assert not np.allclose(res.curves["critic_loss"][1, s], [r["critic_loss"] for r in base])
 
 
+def _cond_dots(jaxpr, out):
+    """``[dot_general count per branch]`` of every cond in ``jaxpr``, nested ones too."""
+
+    def count(j):
+        return sum(
+            (e.primitive.name == "dot_general") + sum(count(x) for x in _subjaxprs(e))
+            for e in j.eqns
+        )
+
+    for e in jaxpr.eqns:
+        if e.primitive.name == "cond":
+            out.append([count(b.jaxpr) for b in e.params["branches"]])
+        for sub in _subjaxprs(e):
+            _cond_dots(sub, out)
+    return out
+
+
+def _subjaxprs(eqn):
+    for p in eqn.params.values():
+        for x in p if isinstance(p, tuple | list) else [p]:
+            j = getattr(x, "jaxpr", x)
+            if hasattr(j, "eqns"):
+                yield j
+
+
+def test_a_batch_past_pretraining_does_not_compute_the_expert_loss(demos, swept):
+    """Vmapped, the per-run cond between the pretraining and the plain update becomes a
+    select that computes both; the program's chunk puts that scan under a cond on
+    ``sweep.any_pretraining``, unbatched, whose other branch has the plain updates alone
+    (fewer matrix products), and the gate reads the batch. (That the gated program equals
+    the separate runs, across the chunk where pretraining ends, is the test above.)"""
+    _, _, prog = swept
+    h = sweep.batch_hyper(HYPER, [{"pretrain_updates": p} for p in (0.0, 0.0, 70.0, 70.0)])
+    state = jax.eval_shape(prog.init, jax.numpy.zeros((4, 2), jax.numpy.uint32), h)
+    arrays = ddpg.demo_arrays(demos, CFG)
+    conds = _cond_dots(jax.make_jaxpr(prog.chunk)(state, h, arrays).jaxpr, [])
+    gates = [c for c in conds if len(c) == 2 and 0 < c[0] < c[1]]
+    assert len(gates) == 1, conds
+    ungated = lambda s, hh, a: jax.vmap(prog.agent.chunk, in_axes=(0, 0, None))(s, hh, a)  # noqa: E731
+    plain = _cond_dots(jax.make_jaxpr(ungated)(state, h, arrays).jaxpr, [])
+    assert not [c for c in plain if len(c) == 2 and 0 < c[0] < c[1]], plain
+    st = lambda steps: dataclasses.replace(state, train_steps=np.asarray(steps))  # noqa: E731
+    assert bool(sweep.any_pretraining(st([69, 69, 69, 69]), h))
+    assert not bool(sweep.any_pretraining(st([70, 70, 70, 70]), h))
+    assert bool(sweep.any_pretraining(st([900, 900, 900, 3]), h))
+
+
+def test_bench_gate_refuses_an_empty_program():
+    from tiny import load_experiment
+
+    bench = load_experiment("bench_gate")
+    for bad in (["--seeds", "0"], ["--reps", "0"]):
+        with pytest.raises(SystemExit, match="at least 1"):
+            bench.main(bad)
+
+
 def test_new_grid_values_do_not_retrace(demos, swept):
     _, _, prog = swept  # compiled by the fixture: further grids must not trace again
     agent = prog.agent

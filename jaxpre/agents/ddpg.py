@@ -225,8 +225,12 @@ class DDPG:
         qf = losses.qfilter_bc_loss(pi_a, segments.action, q_e, q_pi, segments.mask, lambda_qfilter)
         return bc, qf
 
-    def update(self, state: DDPGState, hyper: DDPGHyper, demo_arrays) -> tuple[DDPGState, dict]:
-        """One gradient update; pretraining or plain by ``lax.cond`` inside the same trace."""
+    def update(
+        self, state: DDPGState, hyper: DDPGHyper, demo_arrays, expert: bool = True
+    ) -> tuple[DDPGState, dict]:
+        """One gradient update; pretraining or plain by ``lax.cond`` inside the same trace.
+        ``expert=False`` (static) traces the plain update alone, for a batch that is past
+        pretraining (``chunk``'s ``any_pretraining``)."""
         key, k_batch, k_demo = jax.random.split(state.key, 3)
         cfg = self.config
         if cfg.demo_transitions:  # DDPGfD / RLPD: a share demo_ratio of demonstration rows
@@ -256,7 +260,11 @@ class DDPG:
 
         if self.with_demos:
             in_pretrain = state.train_steps < hyper.pretrain_updates
-            grads, aux = jax.lax.cond(in_pretrain, grads_for(True), grads_for(False), None)
+
+            if expert:
+                grads, aux = jax.lax.cond(in_pretrain, grads_for(True), grads_for(False), None)
+            else:
+                grads, aux = grads_for(False)(None)
             aux["pretraining"] = in_pretrain.astype(jnp.float32)
         else:
             grads, aux = grads_for(False)(None)
@@ -357,7 +365,7 @@ class DDPG:
             evals=evals, env_state=self.step_env.reset_where(state.env_state, mask)
         )
 
-    def iteration(self, state, hyper, demo_arrays):
+    def iteration(self, state, hyper, demo_arrays, expert: bool = True):
         if self.config.eval_slots:
             state = self.take_snapshot(state)
         state, stats = self.env_step(state, hyper)
@@ -365,7 +373,7 @@ class DDPG:
 
         def learn(s):
             def one(s, _):
-                return self.update(s, hyper, demo_arrays)
+                return self.update(s, hyper, demo_arrays, expert)
 
             s, aux = jax.lax.scan(one, s, None, length=self.config.updates_per_step)
             return s, jax.tree.map(jnp.mean, aux)
@@ -378,15 +386,30 @@ class DDPG:
         aux["learning"] = can_learn.astype(jnp.float32)
         return state, (stats, aux)
 
-    def chunk(self, state: DDPGState, hyper: DDPGHyper, demo_arrays=None):
-        """``iterations_per_chunk`` iterations in one scan. Pure; jit and vmap it."""
+    def chunk(self, state: DDPGState, hyper: DDPGHyper, demo_arrays=None, any_pretraining=None):
+        """``iterations_per_chunk`` iterations in one scan. Pure; jit and vmap it.
+
+        Under ``vmap`` the per-run cond between the pretraining and the plain update has a
+        batched predicate, so it becomes a select: every run computes the expert loss at every
+        update, pretraining or not. ``any_pretraining``, an unbatched bool (``in_axes=None``;
+        ``jaxpre.sweep.any_pretraining`` of the batch), chooses between that scan and one of
+        plain updates alone, under a cond that stays a cond: once no run of the batch is
+        pretraining the expert loss is not computed at all. None: the first scan always."""
         self.trace_count.append(1)
         if self.with_demos and demo_arrays is None:
             raise ValueError("this DDPG was built with demonstrations: pass demo_arrays")
-        body = lambda s, _: self.iteration(s, hyper, demo_arrays)
-        state, (stats, aux) = jax.lax.scan(
-            body, state, None, length=self.config.iterations_per_chunk
-        )
+
+        def scan(expert):
+            def run(s):
+                body = lambda s, _: self.iteration(s, hyper, demo_arrays, expert)
+                return jax.lax.scan(body, s, None, length=self.config.iterations_per_chunk)
+
+            return run
+
+        if any_pretraining is None or not self.with_demos:
+            state, (stats, aux) = scan(True)(state)
+        else:
+            state, (stats, aux) = jax.lax.cond(any_pretraining, scan(True), scan(False), state)
         folded = chunk_eval_metrics(
             stats.pop("eval", None), state.evals, self.config.eval_records_per_chunk
         )

@@ -319,13 +319,17 @@ class SweepProgram:
         return jax.device_put(tree, sh) if sh is not None else tree
 
 
-def any_pretraining(state, hyper) -> jax.Array:
+def any_pretraining(state, hyper, frozen=None) -> jax.Array:
     """Whether any run of a batch (``state``, ``hyper`` with a leading run axis) is still
-    pretraining at the start of a chunk, as one unbatched bool. ``train_steps`` only grows,
-    so a batch that is past pretraining at a chunk's start stays past it for the whole chunk:
-    under this cond the chunk skips the expert loss that the vmapped per-run cond (a select)
-    would compute for every run (``DDPG.update``)."""
-    return jnp.any(state.train_steps < hyper.pretrain_updates)
+    pretraining at the start of a chunk, as one unbatched bool; runs ``frozen`` [B] (diverged,
+    ``freeze_diverged``: their step count no longer moves) do not count. ``train_steps`` only
+    grows, so a batch that is past pretraining at a chunk's start stays past it for the whole
+    chunk: under this cond the chunk skips the expert loss that the vmapped per-run cond (a
+    select) would compute for every run (``DDPG.chunk``)."""
+    pretraining = state.train_steps < hyper.pretrain_updates
+    if frozen is not None:
+        pretraining = pretraining & ~frozen
+    return jnp.any(pretraining)
 
 
 def make_program(
@@ -344,12 +348,12 @@ def make_program(
     def init(keys, hyper):
         return jax.vmap(agent.init)(keys, hyper)
 
-    def chunk(state, hyper, arrays):
-        gate = any_pretraining(state, hyper) if agent.with_demos else None
+    def chunk(state, hyper, arrays, frozen=None):
+        gate = any_pretraining(state, hyper, frozen) if agent.with_demos else None
         return jax.vmap(agent.chunk, in_axes=(0, 0, None, None))(state, hyper, arrays, gate)
 
     def masked_chunk(state, hyper, arrays, frozen):
-        return freeze_diverged(state, *chunk(state, hyper, arrays), frozen)
+        return freeze_diverged(state, *chunk(state, hyper, arrays, frozen), frozen)
 
     def evaluate(actor, keys):
         return jax.vmap(agent.evaluate)(actor, keys)

@@ -223,6 +223,9 @@ def test_a_batch_past_pretraining_does_not_compute_the_expert_loss(demos, swept)
     assert bool(sweep.any_pretraining(st([69, 69, 69, 69]), h))
     assert not bool(sweep.any_pretraining(st([70, 70, 70, 70]), h))
     assert bool(sweep.any_pretraining(st([900, 900, 900, 3]), h))
+    frozen = np.asarray([False, False, False, True])  # a diverged run stays where it stopped
+    assert not bool(sweep.any_pretraining(st([900, 900, 900, 3]), h, frozen))
+    assert bool(sweep.any_pretraining(st([900, 900, 3, 3]), h, frozen))
 
 
 def test_bench_gate_refuses_an_empty_program():

@@ -260,7 +260,6 @@ class DDPG:
 
         if self.with_demos:
             in_pretrain = state.train_steps < hyper.pretrain_updates
-
             if expert:
                 grads, aux = jax.lax.cond(in_pretrain, grads_for(True), grads_for(False), None)
             else:

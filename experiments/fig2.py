@@ -631,10 +631,12 @@ def _pretrain_end(info: dict, updates: float = PRETRAIN_UPDATES) -> float | None
 
 def pretrain_lines(data: dict, arms_to_draw) -> list[tuple[float, str, str]]:
     """``(step, colour, label)`` of where each drawn arm's pretraining ends: one black line
-    at the paper's length, a line in the arm's colour for another length (the length
+    at the program's own length (its ``pretrain_updates``, else its base hyperparameters',
+    else the paper's), a line in the arm's colour for an arm of another length (the length
     ablation), none for an arm without pretraining or one that ends past the last step."""
     info, x = data["info"], data["steps"]
     base = info.get("base_hyper", {}).get("pretrain_updates", PRETRAIN_UPDATES)
+    base = info.get("pretrain_updates", base)
     values = {a["name"]: a.get("values", {}) for a in info.get("arms") or ARMS}
     lines = []
     for name, label, color in arms_to_draw:
@@ -642,7 +644,7 @@ def pretrain_lines(data: dict, arms_to_draw) -> list[tuple[float, str, str]]:
         end = _pretrain_end(info, updates) if updates > 0 else None
         if end is None or name not in data["curves"] or (len(x) and end > x[-1]):
             continue
-        if updates != PRETRAIN_UPDATES:
+        if updates != base:
             lines.append((end, color, f"{label}: pretraining ends"))
         elif (end, "black", "pretraining ends") not in lines:
             lines.append((end, "black", "pretraining ends"))

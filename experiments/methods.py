@@ -68,10 +68,11 @@ class Scale:
     note: str
 
 
+TASKS3 = ("halfcheetah", "hopper", "walker2d")
 SCALES = {
     "gpu": Scale(("halfcheetah", "hopper"), "gpu", 1_000_000, 8, 30_000.0, "results/methods",
                  "the paper's scale"),
-    "cpu": Scale(("halfcheetah", "hopper"), "cpu", 60_000, 4, 2_000.0, "results/methods-cpu",
+    "cpu": Scale(TASKS3, "cpu", 60_000, 4, 2_000.0, "results/methods-cpu",
                  "CPU version (quickstart preset)"),
 }  # fmt: skip
 
@@ -256,14 +257,8 @@ def plot_root(root: Path, tasks, results_md: Path | None = fig2.RESULTS_MD) -> l
         if data is None:
             ax.set_title(f"{task}: not run yet")
             continue
-        info = data["info"]
         draw = [(a["name"], a["label"], COLORS.get(a["name"], None)) for a in data["arms"]]
-        fig2._draw(ax, data, draw, task)
-        # the pretraining length of this comparison (fig2 marks its own 30,000)
-        for line in ax.lines:
-            if line.get_label() == "pretraining ends":
-                end = fig2._pretrain_end(info, info.get("pretrain_updates", 0))
-                line.set_xdata([end, end])
+        fig2._draw(ax, data, draw, task)  # its pretraining line: info["pretrain_updates"]
         ax.set_ylabel("evaluation return")
     # one legend for the figure (the seeds per arm are in table.md)
     report.figure_legend(fig, axes[0], loc="lower center", ncol=5, fontsize=8)

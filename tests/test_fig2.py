@@ -199,6 +199,11 @@ def test_pretraining_ends_where_each_arm_stops(fig2):
     del data["curves"]["pretrain_10k"]  # an arm without curves draws nothing
     assert fig2.pretrain_lines(data, draw) == lines[:1]
     assert fig2.pretrain_lines(data, draw[:1]) == []  # the baseline alone
+    # a program of another length (methods.py's 2,000 updates): its own line is the black one
+    data["info"] = {**info, "pretrain_updates": 2000.0, "arms": [{"name": "a"}, {"name": "b"}]}
+    data["curves"] = {"a": None, "b": None}
+    two = [("a", "A", "C0"), ("b", "B", "C1")]
+    assert fig2.pretrain_lines(data, two) == [(4_064.0, "black", "pretraining ends")]
 
 
 def test_a_subset_of_the_ablations_keeps_the_baseline_and_the_grid_order(fig2):

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib.util
 import json
 import statistics
 import sys
@@ -31,18 +30,11 @@ from pathlib import Path
 import jax
 
 _HERE = Path(__file__).resolve().parent
-
-
-def _fig2():
-    spec = importlib.util.spec_from_file_location("fig2", _HERE / "fig2.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["fig2"] = mod  # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
+sys.path.append(str(_HERE))  # the sibling fig2.py, imported as a module (in sys.modules)
+import fig2  # noqa: E402
 
 
 def main(argv=None) -> dict:
-    fig2 = _fig2()
     p = argparse.ArgumentParser(
         prog="experiments/bench_gate.py", description=__doc__.split("\n")[0]
     )

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib.util
 import json
 import sys
 import time
@@ -33,17 +32,8 @@ from jaxpre import report
 
 _HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(_HERE.parent))
-
-
-def _fig2():
-    spec = importlib.util.spec_from_file_location("fig2", _HERE / "fig2.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["fig2"] = mod  # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
-
-
-fig2 = _fig2()
+sys.path.append(str(_HERE))  # the sibling fig2.py, imported as a module (in sys.modules)
+import fig2  # noqa: E402
 
 # the arms, in this order; 'none' (plain DDPG) is the baseline of every factor
 METHOD_ARMS = ("none", "zhang-ma", "bc", "qfilter", "qfilter-pretrain", "ddpgfd", "rlpd")

@@ -45,6 +45,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import functools
 import json
 import math
 import re
@@ -222,11 +223,22 @@ def run_task(
         config = config_override(config)
     old = json.loads(info_path.read_text()) if info_path.exists() else {}
     if old.get("complete") and not force:
-        asked = ([a["name"] for a in arms], seeds, config.num_chunks * config.sim_steps_per_chunk)
-        have = ([a["name"] for a in old["arms"]], old["seeds"], old["total_sim_steps"])
+        asked = (
+            [a["name"] for a in arms],
+            seeds,
+            config.num_chunks * config.sim_steps_per_chunk,
+            config.demo_batch_size,
+        )
+        have = (
+            [a["name"] for a in old["arms"]],
+            old["seeds"],
+            old["total_sim_steps"],
+            old["config"]["demo_batch_size"],
+        )
         if asked != have:
             raise SystemExit(
-                f"{out} holds a complete run of other settings (arms, seeds, steps: {have}; "
+                f"{out} holds a complete run of other settings (arms, seeds, steps, demo "
+                f"batch: {have}; "
                 f"asked {asked}): --force replaces it, or choose another --root"
             )
         print(f"{task}: complete in {out}, skipped (--force reruns it)")
@@ -767,6 +779,13 @@ def main(argv=None) -> None:
         default=None,
         help="chunks between sweep checkpoints (0: none; default: the scale's)",
     )
+    r.add_argument(
+        "--demo-batch-size",
+        type=int,
+        default=None,
+        help="expert segments per pretraining update (default: the preset's, 64 segments of "
+        "10 steps); a static size, so another value is another program and folder",
+    )
     r.add_argument("--no-plot", action="store_true", help="skip the figure and tables at the end")
     r.add_argument("--no-progress", action="store_true")
     q = sub.add_parser("plot", help="figure and docs/RESULTS.md tables from the curves")
@@ -808,6 +827,11 @@ def main(argv=None) -> None:
             "--ablation-dir is a folder name ablations-NAME (NAME: letters, digits, _), "
             "used with --ablations"
         )
+    override = None
+    if a.demo_batch_size is not None:
+        if a.demo_batch_size < 1:
+            raise SystemExit(f"--demo-batch-size must be >= 1, got {a.demo_batch_size}")
+        override = functools.partial(dataclasses.replace, demo_batch_size=a.demo_batch_size)
     if a.ablations:
         task = "halfcheetah" if a.tasks is None else tasks[0]
         if len(tasks) != 1:
@@ -826,6 +850,7 @@ def main(argv=None) -> None:
             a.total_sim_steps,
             out_name=a.ablation_dir,
             force=a.force,
+            config_override=override,
             progress=not a.no_progress,
             physics=a.physics,
             checkpoint_every=a.checkpoint_every,
@@ -840,6 +865,7 @@ def main(argv=None) -> None:
                 a.seeds or scale.seeds,
                 a.total_sim_steps,
                 force=a.force,
+                config_override=override,
                 progress=not a.no_progress,
                 physics=a.physics,
                 checkpoint_every=a.checkpoint_every,

@@ -215,6 +215,8 @@ def test_a_subset_of_the_ablations_keeps_the_baseline_and_the_grid_order(fig2):
         fig2.select_ablations("paper,mean")
     with pytest.raises(SystemExit, match="use it with --ablations"):
         fig2.main(["run", "--scale", "cpu", "--arms", "paper"])
+    with pytest.raises(SystemExit, match="demo-batch-size must be >= 1, got 0"):
+        fig2.main(["run", "--scale", "cpu", "--demo-batch-size", "0"])
 
 
 def test_tiny_task_runs_as_one_sweep_reads_its_snapshots_and_is_skipped_once_complete(
@@ -259,6 +261,9 @@ def test_tiny_task_runs_as_one_sweep_reads_its_snapshots_and_is_skipped_once_com
     for other_arms, other_seeds in ((arms, 3), (arms[:1], 2)):
         with pytest.raises(SystemExit, match="complete run of other settings"):
             fig2.run_task("halfcheetah", scale, tmp_path / "root", other_arms, other_seeds, **kw)
+    smaller = dict(kw, config_override=lambda c: dataclasses.replace(TOY_DDPG, demo_batch_size=2))
+    with pytest.raises(SystemExit, match=r"complete run of other settings .* demo batch"):
+        fig2.run_task("halfcheetah", scale, tmp_path / "root", arms, 2, **smaller)
     assert (out / "curves.csv").stat().st_mtime_ns == before
 
 

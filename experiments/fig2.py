@@ -305,8 +305,9 @@ def run_task(
 
 def time_task(task: str, scale: Scale, chunks: int = 2, seeds: int | None = None) -> dict:
     """Time the compiled chunk and evaluation of the full program (both arms x seeds) on this
-    machine and project the whole run's wall time (the sweep's vmapped ``lax.cond`` computes
-    the pretraining branch for every run, so every chunk costs about the same)."""
+    machine and project the whole run's wall time. The timed chunks are the first ones, while
+    the pretrained arm pretrains; once no run pretrains the sweep's gate skips the expert loss
+    (``experiments/bench_gate.py``), so the projection is an upper bound."""
     from jaxpre.agents.ddpg import demo_arrays
     from jaxpre.demos import format as demo_format
     from jaxpre.envs.brax import make_env

@@ -10,11 +10,15 @@ scale, ``experiments/fig2.py``) chunk by chunk, the rows interleaved:
 * ``gated_past``: the program, no run pretraining (the cond's plain branch);
 * ``select_past``: the same chunks without the gate (the per-run select alone);
 * ``gated_during``: the program while the pretrained arm pretrains (the select under the
-  gate: what every chunk cost before the gate).
+  gate: what every chunk cost before the gate);
+* with ``--demo-batch-size N``, ``gated_during_demoN``: the same pretraining chunks from a
+  program whose expert batch has N segments instead of the preset's (a static size, so its
+  own compile), on the same state.
 
 Writes results/bench/gate-<card>.json after every repetition.
 
     python experiments/bench_gate.py [--task halfcheetah] [--scale cpu] [--seeds 2] [--reps 3]
+        [--demo-batch-size 16]
 """
 
 from __future__ import annotations
@@ -43,10 +47,18 @@ def main(argv=None) -> dict:
     p.add_argument("--seeds", type=int, default=2, help="seeds per arm (the program: 2 x seeds)")
     p.add_argument("--reps", type=int, default=3, help="timed chunks per row")
     p.add_argument("--iterations-per-chunk", type=int, default=None, help="default: the scale's")
+    p.add_argument(
+        "--demo-batch-size",
+        type=int,
+        default=None,
+        help="also time pretraining chunks with this many expert segments per update",
+    )
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
     if a.seeds < 1 or a.reps < 1:
         raise SystemExit("--seeds and --reps must be at least 1")
+    if a.demo_batch_size is not None and a.demo_batch_size < 1:
+        raise SystemExit(f"--demo-batch-size must be at least 1, got {a.demo_batch_size}")
 
     from jaxpre.agents.ddpg import demo_arrays
     from jaxpre.demos import format as demo_format
@@ -76,6 +88,11 @@ def main(argv=None) -> dict:
         lambda s, h, d: jax.vmap(prog.agent.chunk, in_axes=(0, 0, None))(s, h, d), donate_argnums=0
     )
     gated = prog.chunk
+    small = None
+    if a.demo_batch_size is not None:
+        small_config = dataclasses.replace(config, demo_batch_size=a.demo_batch_size)
+        small_name = f"gated_during_demo{a.demo_batch_size}"
+        small = make_program(small_config, demos, n).chunk
     k_init, _ = run_keys(seeds)
     state = prog.init(prog.put(k_init), during)
 
@@ -87,11 +104,15 @@ def main(argv=None) -> dict:
         return time.perf_counter() - t
 
     compile_s = {"gated": timed(gated, past), "select": timed(select, past)}
+    if small is not None:
+        compile_s[small_name] = timed(small, during)
     dev = device_info()
     card = dev["kind"].replace(" ", "-")
     out = Path(a.out or f"results/bench/gate-{card}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     rows = {"gated_past": [], "select_past": [], "gated_during": []}
+    if small is not None:
+        rows[small_name] = []
     report = {
         "device": dev,
         "git_revision": git_revision(),
@@ -101,6 +122,7 @@ def main(argv=None) -> dict:
         "runs": n,
         "sim_steps_per_chunk": config.sim_steps_per_chunk,
         "updates_per_chunk": config.iterations_per_chunk * config.updates_per_step,
+        "demo_batch_size": config.demo_batch_size,
         "first_chunk_s": compile_s,
         "chunk_s": rows,
     }
@@ -111,16 +133,24 @@ def main(argv=None) -> dict:
         rows["select_past"].append(timed(select, past))
         state = dataclasses.replace(state, train_steps=state.train_steps * 0)
         rows["gated_during"].append(timed(gated, during))
+        extra = ""
+        if small is not None:
+            state = dataclasses.replace(state, train_steps=state.train_steps * 0)
+            rows[small_name].append(timed(small, during))
+            extra = f", {small_name} {rows[small_name][-1]:.2f}"
         med = {k: statistics.median(v) for k, v in rows.items()}
         report.update(
             median_chunk_s=med,
             select_over_gated_past=med["select_past"] / med["gated_past"],
             during_over_gated_past=med["gated_during"] / med["gated_past"],
         )
+        if small is not None:
+            report[f"{small_name}_over_gated_past"] = med[small_name] / med["gated_past"]
         out.write_text(json.dumps(report, indent=2))
         print(
             f"rep {r + 1}/{a.reps}: chunk s gated past {rows['gated_past'][-1]:.2f}, select "
-            f"past {rows['select_past'][-1]:.2f}, gated during {rows['gated_during'][-1]:.2f}",
+            f"past {rows['select_past'][-1]:.2f}, gated during {rows['gated_during'][-1]:.2f}"
+            + extra,
             flush=True,
         )
     print(

@@ -232,7 +232,7 @@ def test_bench_gate_refuses_an_empty_program():
     from tiny import load_experiment
 
     bench = load_experiment("bench_gate")
-    for bad in (["--seeds", "0"], ["--reps", "0"]):
+    for bad in (["--seeds", "0"], ["--reps", "0"], ["--demo-batch-size", "0"]):
         with pytest.raises(SystemExit, match="at least 1"):
             bench.main(bad)
 

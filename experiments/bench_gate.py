@@ -53,6 +53,7 @@ def main(argv=None) -> dict:
         default=None,
         help="also time pretraining chunks with this many expert segments per update",
     )
+    p.add_argument("--physics", default=None, help="physics setting (default: the preset's)")
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
     if a.seeds < 1 or a.reps < 1:
@@ -67,7 +68,7 @@ def main(argv=None) -> dict:
     from jaxpre.train import device_info, git_revision
 
     scale = fig2.SCALES[a.scale]
-    config, hyper = fig2.build(a.task, scale)
+    config, hyper = fig2.build(a.task, scale, physics=a.physics)
     if a.iterations_per_chunk:
         config = dataclasses.replace(config, iterations_per_chunk=a.iterations_per_chunk)
     path = _HERE.parent / "data" / "demos" / f"{a.task}.npz"
@@ -119,6 +120,7 @@ def main(argv=None) -> dict:
         "command": "python experiments/bench_gate.py " + " ".join(argv or sys.argv[1:]),
         "task": a.task,
         "scale": a.scale,
+        "physics": config.physics,
         "runs": n,
         "sim_steps_per_chunk": config.sim_steps_per_chunk,
         "updates_per_chunk": config.iterations_per_chunk * config.updates_per_step,

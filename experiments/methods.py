@@ -75,10 +75,12 @@ def arms():
 
 def build(task: str, scale: Scale):
     """``(config, hyper, fig2 scale)``: fig2's setting of the scale, the methods' pretraining
-    length, and both static method flags on (every arm in one program)."""
+    length, and the static method flags on (every arm in one program)."""
     s2 = fig2.SCALES[scale.fig2_scale]
     config, hyper = fig2.build(task, s2, scale.total_sim_steps)
-    config = dataclasses.replace(config, demo_transitions=True, whole_run_segments=True)
+    config = dataclasses.replace(
+        config, demo_transitions=True, whole_run_segments=True, bc_terms=True
+    )
     return config, hyper.replace(pretrain_updates=scale.pretrain_updates), s2
 
 

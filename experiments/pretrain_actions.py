@@ -40,6 +40,7 @@ def measure(task: str, sim_steps: int, arm: str, seed: int, run_dir: Path) -> di
     import jax.numpy as jnp
 
     from jaxpre.agents import ddpg, ddpg_config
+    from jaxpre.agents.ddpg_methods import with_method_flags
     from jaxpre.demos import collect as demo_collect
     from jaxpre.demos import format as demo_format
     from jaxpre.drivers import ddpg as ddpg_driver
@@ -57,6 +58,7 @@ def measure(task: str, sim_steps: int, arm: str, seed: int, run_dir: Path) -> di
     )
     raw = np.load(path)
     hyper = ddpg_config.PRESETS["tuned"].replace(**ARMS[arm])
+    cfg = with_method_flags(cfg, [ARMS[arm]])  # the BC arm needs the bc_terms flag
     state, _ = ddpg_driver.train_ddpg(
         cfg,
         hyper,

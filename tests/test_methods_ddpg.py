@@ -54,6 +54,7 @@ def test_one_program_for_all_methods(methods_sweep):
     res, out, prog = methods_sweep
     assert len(prog.agent.trace_count) == 1
     assert prog.agent.config.demo_transitions and prog.agent.config.whole_run_segments
+    assert prog.agent.config.bc_terms
     assert [pt["method"] for pt in res.points] == ARMS
     for k in ("critic_loss", "actor_loss", "q", "bc_loss", "qfilter_accept", "demo_share"):
         assert np.all(np.isfinite(res.curves[k])), k
@@ -97,7 +98,7 @@ def _same(a, b):
 
 
 def test_bc_and_qfilter_change_the_actor_only_and_only_in_their_phase(demos):
-    cfg = dataclasses.replace(CFG, demo_transitions=True, whole_run_segments=True)
+    cfg = dataclasses.replace(CFG, demo_transitions=True, whole_run_segments=True, bc_terms=True)
     agent = ddpg.make_ddpg(cfg, demos)
     arrays = ddpg.demo_arrays(demos, cfg)
     hyp = lambda m: HYPER.replace(**{**ddpg_methods.method_values(m), "pretrain_updates": 40.0})
@@ -109,6 +110,22 @@ def test_bc_and_qfilter_change_the_actor_only_and_only_in_their_phase(demos):
             assert _same(critic, base[1]), (m, phase)  # BC never reaches the critic
             active = phase == "pretraining" or m == "qfilter"
             assert _same(actor, base[0]) != active, (m, phase)
+
+
+def test_bc_terms_flag_leaves_them_out_of_the_program(demos):
+    """The BC and Q-filter terms (an actor and two critic passes over the expert batch) are
+    in the pretraining update only with ``bc_terms``: their weights are traced, so at 0
+    they would still be computed."""
+
+    def dots(cfg):
+        agent = ddpg.make_ddpg(cfg, demos)
+        h = HYPER.as_arrays()
+        state = jax.eval_shape(agent.init, jax.random.PRNGKey(0), h)
+        jaxpr = jax.make_jaxpr(agent.update)(state, h, ddpg.demo_arrays(demos, cfg))
+        return str(jaxpr).count("dot_general")
+
+    off, on = dots(CFG), dots(dataclasses.replace(CFG, bc_terms=True))
+    assert off < on, (off, on)
 
 
 def test_default_program_is_the_pre_change_one(demos):
@@ -177,21 +194,28 @@ def test_method_errors(demos, tmp_path):
         sweep.run_sweep(
             CFG, HYPER, {"method": ["bc", "ddpgfd"]}, 1, demos=_NoRewards(demos), progress=False
         )
-    # a ratio without the static flag (a programmatic config)
+    # a ratio, a BC weight without the static flag (a programmatic config)
     with pytest.raises(ConfigError, match=r"demo_ratio=0.5 .*--set demo_transitions=true"):
         train_ddpg(CFG, HYPER.replace(demo_ratio=0.5), demos=demos, progress=False)
+    for field in ("lambda_bc", "lambda_qfilter"):
+        with pytest.raises(ConfigError, match=rf"{field}=1 trains .*--set bc_terms=true"):
+            train_ddpg(CFG, HYPER.replace(**{field: 1.0}), demos=demos, progress=False)
+    with pytest.raises(ConfigError, match="whole_run_segments .* needs bc_terms=True"):
+        dataclasses.replace(CFG, whole_run_segments=True)
 
 
 def test_method_settings_from_the_command_line():
     config, hyper = ddpg_from_args(TrainDDPG(set=("method=ddpgfd", "demo_ratio=0.125")))
     assert hyper.demo_ratio == 0.125 and hyper.pretrain_updates == 0  # explicit --set wins
-    assert config.demo_transitions and not config.whole_run_segments
+    assert config.demo_transitions and not config.whole_run_segments and not config.bc_terms
     config, hyper = ddpg_from_args(TrainDDPG(preset="quickstart", set=("method=qfilter",)))
     assert hyper.lambda_qfilter == 1 and hyper.qfilter_whole_run == 1
     assert hyper.pretrain_updates == 2000 and hyper.lambda_q == 0  # the preset's length
-    assert config.whole_run_segments and not config.demo_transitions
+    assert config.whole_run_segments and config.bc_terms and not config.demo_transitions
+    config, hyper = ddpg_from_args(TrainDDPG(set=("method=bc",)))
+    assert config.bc_terms and not config.whole_run_segments
     config, hyper = ddpg_from_args(TrainDDPG())  # the default: nothing changes
-    assert not config.demo_transitions and not config.whole_run_segments
+    assert not (config.demo_transitions or config.whole_run_segments or config.bc_terms)
     assert (hyper.lambda_bc, hyper.lambda_qfilter, hyper.demo_ratio) == (0, 0, 0)
     # explicit values under a method on the grid; axes keep the given keys only
     axes, pts = sweep.expand_grid(sweep.parse_grid(["method=bc,none", "lambda_bc=2"]), HYPER)

@@ -198,9 +198,12 @@ class DDPG:
             )
             total = total + e.loss
             aux.update(expert_hinge=e.hinge, expert_x=e.x)
-            bc, qf = self.bc_terms(actor, critic, segments, hyper.lambda_qfilter)
-            total = total + hyper.lambda_bc * bc + qf.loss
-            aux.update(bc_loss=bc, qfilter_accept=qf.accept)
+            if self.config.bc_terms:
+                bc, qf = self.bc_terms(actor, critic, segments, hyper.lambda_qfilter)
+                total = total + hyper.lambda_bc * bc + qf.loss
+                aux.update(bc_loss=bc, qfilter_accept=qf.accept)
+            else:
+                aux.update(bc_loss=jnp.float32(0.0), qfilter_accept=jnp.float32(0.0))
         else:
             aux.update(expert_hinge=jnp.float32(0.0), expert_x=jnp.float32(0.0))
             if segments is not None:  # config.whole_run_segments: Q-filter after pretraining

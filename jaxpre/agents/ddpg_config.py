@@ -118,13 +118,24 @@ class DDPGConfig:
     whole_run_segments: bool = False
     """Demonstration segments also after pretraining, for the Q-filtered BC term of
     ``DDPGHyper.qfilter_whole_run`` (Nair et al.). Static: off, the plain updates touch no
-    demonstrations."""
+    demonstrations. Needs ``bc_terms``."""
+    bc_terms: bool = False
+    """The behaviour-cloning terms (``DDPGHyper.lambda_bc``, ``lambda_qfilter``: BC and
+    Q-filtered BC on the demonstration segments) in the program. Static: off, the
+    pretraining update computes the paper's expert terms alone; the BC terms are an actor
+    and two critic passes over the expert batch, and their traced weights cannot be
+    compiled away at 0."""
 
     def __post_init__(self):
         check_fields(self, CONFIG_RULES, default=None)
         if self.physics not in PHYSICS:
             raise ConfigError(
                 f"DDPGConfig.physics must be one of {', '.join(PHYSICS)}, got {self.physics!r}"
+            )
+        if self.whole_run_segments and not self.bc_terms:
+            raise ConfigError(
+                "DDPGConfig.whole_run_segments keeps the Q-filtered BC term after pretraining "
+                "and needs bc_terms=True"
             )
         if self.noise not in ("ou", "gaussian"):
             raise ConfigError(f"DDPGConfig.noise must be 'ou' or 'gaussian', got {self.noise!r}")

@@ -18,10 +18,11 @@ method=zhang-ma,bc,qfilter,ddpgfd,rlpd``).
 A method sets only the fields it names (``MethodSpec.values``); explicit ``--set`` /
 ``--grid`` values of the same fields win. The segment methods keep the preset's
 ``pretrain_updates`` (30,000; 2,000 at the quickstart scale), which also sets the
-gradient-clip phase, so ``bc`` and ``qfilter`` clip exactly like ``zhang-ma``. Two parts
+gradient-clip phase, so ``bc`` and ``qfilter`` clip exactly like ``zhang-ma``. Three parts
 change the compiled program and are static ``DDPGConfig`` flags, derived on the host from
-the points (``method_flags``): ``demo_transitions`` (``demo_ratio > 0``) and
-``whole_run_segments`` (``lambda_qfilter > 0`` with ``qfilter_whole_run = 1``).
+the points (``method_flags``): ``demo_transitions`` (``demo_ratio > 0``),
+``whole_run_segments`` (``lambda_qfilter > 0`` with ``qfilter_whole_run = 1``) and
+``bc_terms`` (``lambda_bc > 0`` or ``lambda_qfilter > 0``).
 
 Not implemented: DDPGfD's prioritised replay (priority bonus eps_D, importance weights) and
 n-step loss; Nair et al.'s demonstration rows in the TD batch (their full recipe is
@@ -98,6 +99,10 @@ def _needs_whole_run(pt: Mapping) -> bool:
     return float(pt.get("lambda_qfilter", 0.0)) > 0 and float(pt.get("qfilter_whole_run", 0)) > 0
 
 
+def _needs_bc(pt: Mapping) -> bool:
+    return float(pt.get("lambda_bc", 0.0)) > 0 or float(pt.get("lambda_qfilter", 0.0)) > 0
+
+
 def _who(pt: Mapping, field: str) -> str:
     if "method" in pt:
         return f"method {pt['method']!r}"
@@ -107,10 +112,12 @@ def _who(pt: Mapping, field: str) -> str:
 def method_flags(points: Sequence[Mapping]) -> dict[str, bool]:
     """The static ``DDPGConfig`` flags the points need (each an OR over the points):
     ``demo_transitions`` where a point has ``demo_ratio > 0``, ``whole_run_segments``
-    where one has ``lambda_qfilter > 0`` and ``qfilter_whole_run = 1``."""
+    where one has ``lambda_qfilter > 0`` and ``qfilter_whole_run = 1``, ``bc_terms`` where
+    one has ``lambda_bc > 0`` or ``lambda_qfilter > 0``."""
     return {
         "demo_transitions": any(_needs_transitions(pt) for pt in points),
         "whole_run_segments": any(_needs_whole_run(pt) for pt in points),
+        "bc_terms": any(_needs_bc(pt) for pt in points),
     }
 
 
@@ -122,6 +129,7 @@ def with_method_flags(config: DDPGConfig, points: Sequence[Mapping]) -> DDPGConf
         config,
         demo_transitions=config.demo_transitions or flags["demo_transitions"],
         whole_run_segments=config.whole_run_segments or flags["whole_run_segments"],
+        bc_terms=config.bc_terms or flags["bc_terms"],
     )
 
 
@@ -144,6 +152,12 @@ def check_method_needs(config: DDPGConfig, points: Sequence[Mapping], demos) -> 
             raise ConfigError(
                 f"{_who(pt, 'demo_ratio')} samples demonstration transitions and needs the "
                 "static DDPGConfig flag demo_transitions (--set demo_transitions=true)"
+            )
+        if _needs_bc(pt) and not config.bc_terms:
+            f = "lambda_bc" if float(pt.get("lambda_bc", 0.0)) > 0 else "lambda_qfilter"
+            raise ConfigError(
+                f"{_who(pt, f)} trains the actor by behaviour cloning and needs the static "
+                "DDPGConfig flag bc_terms (--set bc_terms=true)"
             )
         if _needs_whole_run(pt) and not config.whole_run_segments:
             raise ConfigError(

@@ -13,12 +13,15 @@ scale, ``experiments/fig2.py``) chunk by chunk, the rows interleaved:
   gate: what every chunk cost before the gate);
 * with ``--demo-batch-size N``, ``gated_during_demoN``: the same pretraining chunks from a
   program whose expert batch has N segments instead of the preset's (a static size, so its
-  own compile), on the same state.
+  own compile), on the same state;
+* with ``--bc-terms``, ``gated_during_bc_terms``: the same from a program with the static
+  ``bc_terms`` flag on (the BC and Q-filter terms computed at weight 0, as every program
+  did before the flag).
 
 Writes results/bench/gate-<card>.json after every repetition.
 
     python experiments/bench_gate.py [--task halfcheetah] [--scale cpu] [--seeds 2] [--reps 3]
-        [--demo-batch-size 16]
+        [--demo-batch-size 16] [--bc-terms]
 """
 
 from __future__ import annotations
@@ -52,6 +55,11 @@ def main(argv=None) -> dict:
         type=int,
         default=None,
         help="also time pretraining chunks with this many expert segments per update",
+    )
+    p.add_argument(
+        "--bc-terms",
+        action="store_true",
+        help="also time pretraining chunks with the BC terms in the program (at weight 0)",
     )
     p.add_argument("--physics", default=None, help="physics setting (default: the preset's)")
     p.add_argument("--out", default=None)
@@ -89,11 +97,14 @@ def main(argv=None) -> dict:
         lambda s, h, d: jax.vmap(prog.agent.chunk, in_axes=(0, 0, None))(s, h, d), donate_argnums=0
     )
     gated = prog.chunk
-    small = None
+    # other pretraining programs, timed on the same state: {row name: chunk}
+    extra_programs = {}
     if a.demo_batch_size is not None:
-        small_config = dataclasses.replace(config, demo_batch_size=a.demo_batch_size)
-        small_name = f"gated_during_demo{a.demo_batch_size}"
-        small = make_program(small_config, demos, n).chunk
+        cfg = dataclasses.replace(config, demo_batch_size=a.demo_batch_size)
+        extra_programs[f"gated_during_demo{a.demo_batch_size}"] = make_program(cfg, demos, n).chunk
+    if a.bc_terms:
+        cfg = dataclasses.replace(config, bc_terms=True)
+        extra_programs["gated_during_bc_terms"] = make_program(cfg, demos, n).chunk
     k_init, _ = run_keys(seeds)
     state = prog.init(prog.put(k_init), during)
 
@@ -105,15 +116,15 @@ def main(argv=None) -> dict:
         return time.perf_counter() - t
 
     compile_s = {"gated": timed(gated, past), "select": timed(select, past)}
-    if small is not None:
-        compile_s[small_name] = timed(small, during)
+    for name, fn in extra_programs.items():
+        compile_s[name] = timed(fn, during)
     dev = device_info()
     card = dev["kind"].replace(" ", "-")
     out = Path(a.out or f"results/bench/gate-{card}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     rows = {"gated_past": [], "select_past": [], "gated_during": []}
-    if small is not None:
-        rows[small_name] = []
+    for name in extra_programs:
+        rows[name] = []
     report = {
         "device": dev,
         "git_revision": git_revision(),
@@ -136,18 +147,18 @@ def main(argv=None) -> dict:
         state = dataclasses.replace(state, train_steps=state.train_steps * 0)
         rows["gated_during"].append(timed(gated, during))
         extra = ""
-        if small is not None:
+        for name, fn in extra_programs.items():
             state = dataclasses.replace(state, train_steps=state.train_steps * 0)
-            rows[small_name].append(timed(small, during))
-            extra = f", {small_name} {rows[small_name][-1]:.2f}"
+            rows[name].append(timed(fn, during))
+            extra += f", {name} {rows[name][-1]:.2f}"
         med = {k: statistics.median(v) for k, v in rows.items()}
         report.update(
             median_chunk_s=med,
             select_over_gated_past=med["select_past"] / med["gated_past"],
             during_over_gated_past=med["gated_during"] / med["gated_past"],
         )
-        if small is not None:
-            report[f"{small_name}_over_gated_past"] = med[small_name] / med["gated_past"]
+        for name in extra_programs:
+            report[f"{name}_over_gated_past"] = med[name] / med["gated_past"]
         out.write_text(json.dumps(report, indent=2))
         print(
             f"rep {r + 1}/{a.reps}: chunk s gated past {rows['gated_past'][-1]:.2f}, select "

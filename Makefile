@@ -145,10 +145,11 @@ bench-sweep: $(STAMP)
 bench-eval: $(STAMP)
 	$(BIN)/python experiments/bench_eval.py
 
-# What the sweep's pretraining gate saves: Figure 2's program past pretraining, gated against
-# the per-run select alone (README "Pretraining"); JSON to results/bench/gate-CARD.json.
+# What pretraining costs in Figure 2's program: past pretraining gated against ungated, and
+# pretraining chunks with the batched passes against a pass per term (README "Pretraining");
+# JSON to results/bench/gate-CARD.json.
 bench-gate: $(STAMP)
-	$(BIN)/python experiments/bench_gate.py --scale gpu --seeds 8 --reps 3
+	$(BIN)/python experiments/bench_gate.py --scale gpu --seeds 8 --reps 3 --separate-passes
 
 # The physics settings (brax, fast, warp) side by side: env-only and DDPG steps/s at 128, 1024
 # and 4096 envs, with the solver's share of a step; JSON to results/bench/physics-CARD.json.

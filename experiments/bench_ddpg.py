@@ -79,7 +79,7 @@ def bench_one(env_name: str, num_envs: int, iters: int) -> dict:
     pre = ddpg_config.DDPGHyper(pretrain_updates=1e12).as_arrays()
     plain = ddpg_config.DDPGHyper(pretrain_updates=0.0).as_arrays()
     state = jax.jit(agent.init)(jax.random.PRNGKey(0), pre)
-    chunk = jax.jit(agent.chunk)
+    chunk = jax.jit(lambda s, h, d: agent.chunk(s, h, d, agent.pretraining(s, h)))
     (state, _), t_compile = timed(chunk, state, pre, arrays)
     (state, _), t_pre = timed(chunk, state, pre, arrays)
     (state, _), t_plain = timed(chunk, state, plain, arrays)

@@ -1,27 +1,33 @@
 """`make bench-gate`: what the sweep's pretraining gate saves, side by side in one process.
 
-Vmapped, the per-run ``lax.cond`` between a pretraining update and a plain one has a
-batched predicate and becomes a select: every run of a sweep computes the expert loss at
-every update, before and after its pretraining ends. The sweep's program puts that scan
-under a cond on ``jaxpre.sweep.any_pretraining`` (unbatched), whose other branch has the
-plain updates alone. This times Figure 2's program (both arms x seeds of one task at one
-scale, ``experiments/fig2.py``) chunk by chunk, the rows interleaved:
+A run's pretraining update masks its expert terms off when its pretraining ends (under
+``vmap`` a per-run cond would be a select computing both updates), so without a gate
+every run of a sweep computes the expert terms at every update, before and after its
+pretraining ends. The sweep's program puts that scan under a cond on
+``jaxpre.sweep.any_pretraining`` (unbatched), whose other branch has the plain updates
+alone. This times Figure 2's program (both arms x seeds of one task at one scale,
+``experiments/fig2.py``) chunk by chunk, the rows interleaved:
 
 * ``gated_past``: the program, no run pretraining (the cond's plain branch);
-* ``select_past``: the same chunks without the gate (the per-run select alone);
-* ``gated_during``: the program while the pretrained arm pretrains (the select under the
-  gate: what every chunk cost before the gate);
+* ``select_past``: the same chunks without the gate (``vmap(DDPG.chunk)`` with no
+  ``any_pretraining``: the masked pretraining updates; until the mask, a per-run select of
+  both updates);
+* ``gated_during``: the program while the pretrained arm pretrains (what every chunk cost
+  before the gate);
 * with ``--demo-batch-size N``, ``gated_during_demoN``: the same pretraining chunks from a
   program whose expert batch has N segments instead of the preset's (a static size, so its
   own compile), on the same state;
 * with ``--bc-terms``, ``gated_during_bc_terms``: the same from a program with the static
   ``bc_terms`` flag on (the BC and Q-filter terms computed at weight 0, as every program
-  did before the flag).
+  did before the flag);
+* with ``--separate-passes``, ``gated_during_separate_passes``: the same from a program
+  with a network pass per expert term (``batched_passes=False``, as before the passes
+  were batched).
 
 Writes results/bench/gate-<card>.json after every repetition.
 
     python experiments/bench_gate.py [--task halfcheetah] [--scale cpu] [--seeds 2] [--reps 3]
-        [--demo-batch-size 16] [--bc-terms]
+        [--demo-batch-size 16] [--bc-terms] [--separate-passes]
 """
 
 from __future__ import annotations
@@ -60,6 +66,12 @@ def main(argv=None) -> dict:
         "--bc-terms",
         action="store_true",
         help="also time pretraining chunks with the BC terms in the program (at weight 0)",
+    )
+    p.add_argument(
+        "--separate-passes",
+        action="store_true",
+        help="also time pretraining chunks with a network pass per expert term "
+        "(batched_passes=False)",
     )
     p.add_argument("--physics", default=None, help="physics setting (default: the preset's)")
     p.add_argument("--out", default=None)
@@ -105,6 +117,9 @@ def main(argv=None) -> dict:
     if a.bc_terms:
         cfg = dataclasses.replace(config, bc_terms=True)
         extra_programs["gated_during_bc_terms"] = make_program(cfg, demos, n).chunk
+    if a.separate_passes:
+        cfg = dataclasses.replace(config, batched_passes=False)
+        extra_programs["gated_during_separate_passes"] = make_program(cfg, demos, n).chunk
     k_init, _ = run_keys(seeds)
     state = prog.init(prog.put(k_init), during)
 

@@ -65,6 +65,7 @@ __all__ = [
     "ddpg_actor_loss",
     "ddpg_critic_loss",
     "ddpg_expert_loss",
+    "ddpg_expert_terms",
     "discrete_expert_loss",
     "entropy",
     "expert_advantage_sum",
@@ -270,6 +271,46 @@ def ddpg_expert_loss(
     q_expert = critic_fn(critic_params, obs, action)
     v_critic = critic_fn(critic_params, obs, jax.lax.stop_gradient(pi_a))
     v_policy = critic_fn(jax.lax.stop_gradient(critic_params), obs, pi_a)
+    return _fused(
+        q_expert,
+        v_critic,
+        v_policy,
+        mask,
+        gamma,
+        lambda_q,
+        lambda_pi,
+        per_segment,
+        literal_sign,
+        reduction,
+    )
+
+
+def ddpg_expert_terms(
+    q_expert: jax.Array,
+    v_critic: jax.Array,
+    v_policy: jax.Array,
+    mask: jax.Array,
+    gamma,
+    lambda_q=1.0,
+    lambda_pi=1.0,
+    *,
+    per_segment: bool = False,
+    literal_sign=False,
+    reduction="discounted_sum",
+) -> ExpertLoss:
+    """``ddpg_expert_loss`` from the network's values, for a caller that batches the passes
+    (``jaxpre.agents.ddpg`` runs them with the replay batch's). The caller places the
+    stop-gradients as ``ddpg_expert_loss`` does.
+
+    Args:
+      q_expert: ``[B, L]`` Q(s*, a*); v_critic: ``[B, L]`` Q(s*, pi(s*)) with the policy's
+        action stopped; v_policy: ``[B, L]`` Q(s*, pi(s*)) with the critic stopped.
+      mask, gamma, lambda_q, lambda_pi, per_segment, literal_sign, reduction: as in
+        ``ddpg_expert_loss``.
+    """
+    _check("mask", mask, ndim=2)
+    for name, x in (("q_expert", q_expert), ("v_critic", v_critic), ("v_policy", v_policy)):
+        _check(name, x, shape=mask.shape)
     return _fused(
         q_expert,
         v_critic,

@@ -119,7 +119,7 @@ def test_compiled_step_traced_once_across_both_phases(demos):
     h = HYPER.as_arrays()
     arrays = ddpg.demo_arrays(demos, TOY)
     state = jax.jit(agent.init)(jax.random.PRNGKey(0), h)
-    chunk = jax.jit(agent.chunk)
+    chunk = jax.jit(lambda s, h, d: agent.chunk(s, h, d, agent.pretraining(s, h)))
     phases = []
     for _ in range(3):
         state, m = chunk(state, h, arrays)
@@ -345,3 +345,109 @@ def test_switches_from_the_command_line():
     assert h.literal_sign == 0.0 and h.expert_mean == 0.0
     with pytest.raises(ValueError, match="expert_mean must be 0 or 1"):
         cli_train.ddpg_from_args(cli_train.TrainDDPG(set=("expert_mean=0.5",)))
+
+
+def _loss_inputs(agent, demos, cfg, seed=0):
+    state = jax.jit(agent.init)(jax.random.PRNGKey(seed), HYPER.as_arrays())
+    segs = agent.demo_sample(ddpg.demo_arrays(demos, cfg), jax.random.PRNGKey(seed + 1))
+    rng = np.random.default_rng(seed)
+    n, o, a = cfg.batch_size, agent.env.observation_size, agent.env.action_size
+    batch = ddpg.Transition(
+        obs=jnp.asarray(rng.normal(size=(n, o)), jnp.float32),
+        action=jnp.asarray(rng.uniform(-1, 1, size=(n, a)), jnp.float32),
+        reward=jnp.asarray(rng.normal(size=n), jnp.float32),
+        next_obs=jnp.asarray(rng.normal(size=(n, o)), jnp.float32),
+        terminated=jnp.asarray(rng.uniform(size=n) < 0.2, jnp.float32),
+        truncated=jnp.zeros(n),
+    )
+    # an actor and a critic that disagree with the expert in both directions (the hinge on)
+    params = jax.tree.map(lambda x: x * 3.0, (state.actor, state.critic))
+    target = (state.target_actor, state.target_critic)
+    return params, target, batch, segs
+
+
+@pytest.mark.parametrize("bc,batched", [(False, True), (True, True), (True, False)])
+def test_batched_passes_equal_the_losses_term_by_term(demos, bc, batched):
+    """The pretraining loss runs the demonstration segments through the replay batch's
+    passes (one actor and two critic passes in all; ``batched_passes=False``: a pass per
+    term). Its value and both gradients equal a slow reference built from separate
+    passes: the plain loss plus ``losses.ddpg_expert_loss`` (plus, with the BC terms,
+    ``losses.bc_actor_loss`` and ``losses.qfilter_bc_loss`` on their own passes); at phase
+    0 the plain loss alone."""
+    from jaxpre import losses
+
+    cfg = dataclasses.replace(TOY, bc_terms=bc, batched_passes=batched)
+    agent = ddpg.make_ddpg(cfg, demos)
+    params, target, batch, segs = _loss_inputs(agent, demos, cfg)
+    h = HYPER.replace(lambda_bc=0.7, lambda_qfilter=0.4, lambda_q=1.3, lambda_pi=0.8)
+    ha = h.as_arrays()
+
+    def reference(params, phase):
+        plain, _ = agent.loss(params, target, batch, None, ha)
+        if not phase:
+            return plain
+        actor, critic = params
+        e = losses.ddpg_expert_loss(
+            critic, actor, agent.critic_fn, agent.actor_fn, segs.obs, segs.action, segs.mask,
+            h.gamma, h.lambda_q, h.lambda_pi,
+        )  # fmt: skip
+        total = plain + e.loss
+        if bc:
+            pi = agent.actor_fn(actor, segs.obs)
+            c = jax.lax.stop_gradient(critic)
+            q_e = agent.critic_fn(c, segs.obs, segs.action)
+            q_pi = agent.critic_fn(c, segs.obs, pi)
+            total += h.lambda_bc * losses.bc_actor_loss(pi, segs.action, segs.mask)
+            total += losses.qfilter_bc_loss(
+                pi, segs.action, q_e, q_pi, segs.mask, h.lambda_qfilter
+            ).loss
+        return total
+
+    def batched(params, phase):
+        return agent.loss(params, target, batch, segs, ha, jnp.float32(phase))[0]
+
+    for phase in (1.0, 0.0):
+        want, g_want = jax.value_and_grad(reference)(params, phase)
+        got, g_got = jax.value_and_grad(batched)(params, phase)
+        np.testing.assert_allclose(float(got), float(want), rtol=1e-5, atol=1e-6)
+        for x, y in zip(jax.tree.leaves(g_got), jax.tree.leaves(g_want), strict=True):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-6)
+    # the expert terms are not zero here: phase 1 and phase 0 differ in every network
+    g1 = jax.grad(batched)(params, 1.0)
+    g0 = jax.grad(batched)(params, 0.0)
+    for net1, net0 in zip(g1, g0, strict=True):
+        assert not np.allclose(
+            np.concatenate([np.ravel(x) for x in jax.tree.leaves(net1)]),
+            np.concatenate([np.ravel(x) for x in jax.tree.leaves(net0)]),
+            rtol=1e-3,
+        )
+
+
+def test_pretraining_update_has_the_plain_updates_passes(demos):
+    """On a GPU an update of these small networks is a chain of kernel launches: the
+    pretraining update batches the demonstration rows into the replay batch's passes, so
+    it has as many matrix products as the plain one (more rows in each), and one update
+    masked by the phase, not a cond, so no select of two updates under vmap."""
+    agent = ddpg.make_ddpg(TOY, demos)
+    h = HYPER.as_arrays()
+    state = jax.eval_shape(agent.init, jax.random.PRNGKey(0), h)
+    arrays = ddpg.demo_arrays(demos, TOY)
+
+    def dots(expert, batched=False):
+        f = lambda s, hh: agent.update(s, hh, arrays, expert)  # noqa: E731
+        if batched:
+            f = jax.vmap(f)
+            s, hh = jax.tree.map(
+                lambda x: jax.ShapeDtypeStruct((2, *jnp.shape(x)), jnp.result_type(x)), (state, h)
+            )
+        else:
+            s, hh = state, h
+        jaxpr = str(jax.make_jaxpr(f)(s, hh))
+        return jaxpr.count("dot_general"), jaxpr.count("cond[") + jaxpr.count(" cond ")
+
+    (plain, _), (pre, conds) = dots(False), dots(True)
+    assert pre == plain, (pre, plain)
+    assert conds == 0
+    assert dots(True, batched=True)[0] == plain
+    agent = ddpg.make_ddpg(dataclasses.replace(TOY, batched_passes=False), demos)
+    assert dots(True)[0] > plain  # a pass per term

@@ -113,24 +113,26 @@ def test_bc_and_qfilter_change_the_actor_only_and_only_in_their_phase(demos):
 
 
 def test_bc_terms_flag_leaves_them_out_of_the_program(demos):
-    """The BC and Q-filter terms (an actor and two critic passes over the expert batch) are
-    in the pretraining update only with ``bc_terms``: their weights are traced, so at 0
-    they would still be computed."""
+    """The BC and Q-filter terms are in the pretraining update only with ``bc_terms``: their
+    weights are traced, so at 0 they would still be computed. They read the values of the
+    expert loss's passes (no pass of their own), so they add operations, not products."""
 
-    def dots(cfg):
+    def ops(cfg):
         agent = ddpg.make_ddpg(cfg, demos)
         h = HYPER.as_arrays()
         state = jax.eval_shape(agent.init, jax.random.PRNGKey(0), h)
         jaxpr = jax.make_jaxpr(agent.update)(state, h, ddpg.demo_arrays(demos, cfg))
-        return str(jaxpr).count("dot_general")
+        return str(jaxpr).count("dot_general"), len(jaxpr.jaxpr.eqns)
 
-    off, on = dots(CFG), dots(dataclasses.replace(CFG, bc_terms=True))
-    assert off < on, (off, on)
+    (dots_off, off), (dots_on, on) = ops(CFG), ops(dataclasses.replace(CFG, bc_terms=True))
+    assert dots_off == dots_on and off < on, (off, on)
 
 
 def test_default_program_is_the_pre_change_one(demos):
     """The paper's method with both flags off gives the numbers of the code before the
-    methods were wired in (its agent module at PRE_CHANGE, on today's other modules)."""
+    methods were wired in (its agent module at PRE_CHANGE, on today's other modules), to
+    float rounding: the demonstration rows now share the replay batch's passes, and a
+    matrix product over more rows sums the weight gradient in another order."""
     try:
         src = subprocess.run(
             ["git", "show", f"{PRE_CHANGE}:jaxpre/agents/ddpg.py"],
@@ -157,10 +159,11 @@ def test_default_program_is_the_pre_change_one(demos):
         assert len(agent.trace_count) == 1
         outs.append(jax.device_get((state.actor, state.critic, m)))
     (a0, c0, m0), (a1, c1, m1) = outs
-    assert _same((a0, c0), (a1, c1))
+    for x, y in zip(jax.tree.leaves((a0, c0)), jax.tree.leaves((a1, c1)), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6)
     assert m0["expert_hinge"] > 0  # pretraining ran
     for k in m0:
-        np.testing.assert_array_equal(m0[k], m1[k], err_msg=k)
+        np.testing.assert_allclose(m0[k], m1[k], rtol=1e-4, atol=1e-6, err_msg=k)
     assert set(m1) - set(m0) == {"bc_loss", "qfilter_accept"}
 
 

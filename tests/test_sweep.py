@@ -179,13 +179,11 @@ def test_no_pretraining_point_is_the_baseline(swept, separate):
 
 
 def _cond_dots(jaxpr, out):
-    """``[dot_general count per branch]`` of every cond in ``jaxpr``, nested ones too."""
+    """``[matrix-product multiply-adds per branch]`` of every cond in ``jaxpr``, nested ones
+    too (a scan's body counted once)."""
 
     def count(j):
-        return sum(
-            (e.primitive.name == "dot_general") + sum(count(x) for x in _subjaxprs(e))
-            for e in j.eqns
-        )
+        return sum(_dot_flops(e) + sum(count(x) for x in _subjaxprs(e)) for e in j.eqns)
 
     for e in jaxpr.eqns:
         if e.primitive.name == "cond":
@@ -193,6 +191,14 @@ def _cond_dots(jaxpr, out):
         for sub in _subjaxprs(e):
             _cond_dots(sub, out)
     return out
+
+
+def _dot_flops(eqn):
+    if eqn.primitive.name != "dot_general":
+        return 0
+    (contract, _), _ = eqn.params["dimension_numbers"]
+    lhs = eqn.invars[0].aval.shape
+    return int(np.prod(eqn.outvars[0].aval.shape)) * int(np.prod([lhs[d] for d in contract]))
 
 
 def _subjaxprs(eqn):
@@ -204,10 +210,10 @@ def _subjaxprs(eqn):
 
 
 def test_a_batch_past_pretraining_does_not_compute_the_expert_loss(demos, swept):
-    """Vmapped, the per-run cond between the pretraining and the plain update becomes a
-    select that computes both; the program's chunk puts that scan under a cond on
+    """Vmapped, a cond with a per-run predicate becomes a select that computes both
+    branches; the program's chunk puts its scan of pretraining updates under a cond on
     ``sweep.any_pretraining``, unbatched, whose other branch has the plain updates alone
-    (fewer matrix products), and the gate reads the batch. (That the gated program equals
+    (matrix products over fewer rows), and the gate reads the batch. (That the gated program equals
     the separate runs, across the chunk where pretraining ends, is the test above.)"""
     _, _, prog = swept
     h = sweep.batch_hyper(HYPER, [{"pretrain_updates": p} for p in (0.0, 0.0, 70.0, 70.0)])

@@ -16,10 +16,14 @@ completes the last ones after the last chunk. ``evaluate`` is the separate evalu
 ``eval_envs`` sequential episodes of one actor. Simulation steps (env transitions, summed over envs)
 and training steps (gradient updates) are counted apart. While
 ``train_steps < hyper.pretrain_updates`` (and demonstrations are given) each update adds
-``jaxpre.losses.ddpg_expert_loss`` on a batch of demonstration segments and clips each
-network's gradient to ``hyper.pretrain_clip_norm``; after that the same compiled step is
-plain DDPG. The critic and actor gradients come from one fused loss, evaluated at the same
-parameters (the actor's term sees the critic through a stop-gradient).
+the paper's two terms (``jaxpre.losses.ddpg_expert_terms``, the values of
+``ddpg_expert_loss``) on a batch of demonstration segments and clips each network's
+gradient to ``hyper.pretrain_clip_norm``; after that the same compiled program is plain
+DDPG. The critic and actor gradients come from one fused loss, evaluated at the same
+parameters (the actor's term sees the critic through a stop-gradient). The segments' states
+go through the replay batch's network passes (one actor and two critic passes, as in plain
+DDPG, with more rows): on a GPU these small networks' updates cost kernel launches, so the
+number of passes, not their rows, sets an update's time.
 """
 
 from __future__ import annotations
@@ -161,12 +165,25 @@ class DDPG:
         )
 
     # ----------------------------------------------------------------- update
-    def loss(self, params, target, batch: Transition, segments, hyper: DDPGHyper, pretrain):
-        """The fused scalar loss over (actor, critic) params and its parts."""
+    def loss(self, params, target, batch: Transition, segments, hyper: DDPGHyper, phase=None):
+        """The fused scalar loss over (actor, critic) params and its parts.
+
+        ``segments`` None: plain DDPG on the replay batch. Otherwise the demonstration terms
+        on the segments too, their network passes batched with the replay batch's (one actor
+        and two critic passes for both, as many as plain DDPG: on a GPU the passes' count,
+        not their rows, sets an update's time). ``phase``: None for the Q-filter alone
+        (``DDPGConfig.whole_run_segments`` after pretraining), else a 0/1 scalar (may be
+        traced), 1 while pretraining: it weighs the paper's terms and the BC term."""
         actor, critic = params
         t_actor, t_critic = target
         q_next = self.critic_fn(t_critic, batch.next_obs, self.actor_fn(t_actor, batch.next_obs))
-        q = self.critic_fn(critic, batch.obs, batch.action)
+        if segments is None:
+            q = self.critic_fn(critic, batch.obs, batch.action)
+            q_pi = self.critic_fn(
+                jax.lax.stop_gradient(critic), batch.obs, self.actor_fn(actor, batch.obs)
+            )
+        else:
+            q, q_pi, demo = self._passes(actor, critic, batch, segments, expert=phase is not None)
         td = jax.vmap(losses.ddpg_critic_loss, in_axes=(0, 0, 0, 0, None))(
             q, batch.reward, batch.terminated, q_next, hyper.gamma
         )
@@ -174,20 +191,19 @@ class DDPG:
         # as in OpenAI baselines' DDPG
         l2 = sum(jnp.sum(w**2) for w in jax.tree.leaves(critic) if w.ndim >= 2 and w.shape[-1] > 1)
         critic_loss = jnp.mean(td) + 0.5 * hyper.critic_weight_decay * l2
-        q_pi = self.critic_fn(
-            jax.lax.stop_gradient(critic), batch.obs, self.actor_fn(actor, batch.obs)
-        )
         actor_loss = jnp.mean(jax.vmap(losses.ddpg_actor_loss)(q_pi))
         total = critic_loss + actor_loss
+        zero = jnp.float32(0.0)
         aux = {"critic_loss": jnp.mean(td), "actor_loss": actor_loss, "q": jnp.mean(q)}
-        if pretrain:
-            e = losses.ddpg_expert_loss(
-                critic,
-                actor,
-                self.critic_fn,
-                self.actor_fn,
-                segments.obs,
-                segments.action,
+        aux.update(expert_hinge=zero, expert_x=zero, bc_loss=zero, qfilter_accept=zero)
+        if segments is None:
+            return total, aux
+        on = None if phase is None else jnp.asarray(phase, jnp.float32) > 0.5
+        if on is not None:
+            e = losses.ddpg_expert_terms(
+                demo["q_expert"],
+                demo["v_critic"],
+                demo["v_policy"],
                 segments.mask,
                 hyper.gamma,
                 hyper.lambda_q,
@@ -196,44 +212,74 @@ class DDPG:
                 literal_sign=hyper.literal_sign,
                 reduction=hyper.expert_mean,
             )
-            total = total + e.loss
-            aux.update(expert_hinge=e.hinge, expert_x=e.x)
-            if self.config.bc_terms:
-                bc, qf = self.bc_terms(actor, critic, segments, hyper.lambda_qfilter)
-                total = total + hyper.lambda_bc * bc + qf.loss
-                aux.update(bc_loss=bc, qfilter_accept=qf.accept)
-            else:
-                aux.update(bc_loss=jnp.float32(0.0), qfilter_accept=jnp.float32(0.0))
-        else:
-            aux.update(expert_hinge=jnp.float32(0.0), expert_x=jnp.float32(0.0))
-            if segments is not None:  # config.whole_run_segments: Q-filter after pretraining
-                w = hyper.lambda_qfilter * hyper.qfilter_whole_run
-                bc, qf = self.bc_terms(actor, critic, segments, w)
-                total = total + qf.loss
-                aux.update(bc_loss=bc, qfilter_accept=qf.accept)
-            else:
-                aux.update(bc_loss=jnp.float32(0.0), qfilter_accept=jnp.float32(0.0))
+            total = total + jnp.where(on, e.loss, 0.0)
+            aux.update(expert_hinge=jnp.where(on, e.hinge, 0.0), expert_x=jnp.where(on, e.x, 0.0))
+        if self.config.bc_terms:
+            # pretraining: BC at lambda_bc and the Q-filter at lambda_qfilter; after it, with
+            # whole_run_segments, the Q-filter alone at lambda_qfilter * qfilter_whole_run
+            after = self.config.whole_run_segments
+            w_after = hyper.qfilter_whole_run if after else 0.0
+            w_qf = hyper.lambda_qfilter * (w_after if on is None else jnp.where(on, 1.0, w_after))
+            pi_s, a_s, mask = demo["pi"], segments.action, segments.mask
+            bc = losses.bc_actor_loss(pi_s, a_s, mask)
+            qf = losses.qfilter_bc_loss(pi_s, a_s, demo["q_expert"], demo["v_policy"], mask, w_qf)
+            total = total + qf.loss
+            if on is not None:
+                total = total + jnp.where(on, hyper.lambda_bc * bc, 0.0)
+            shown = True if on is None or after else on  # the terms' values, where they act
+            aux.update(
+                bc_loss=jnp.where(shown, bc, 0.0), qfilter_accept=jnp.where(shown, qf.accept, 0.0)
+            )
         return total, aux
 
-    def bc_terms(self, actor, critic, segments, lambda_qfilter):
-        """Behaviour cloning on the demonstration segments: the plain BC loss
-        (``losses.bc_actor_loss``, Pomerleau 1991) and the Q-filtered one
-        (``losses.qfilter_bc_loss``, Nair et al. 2018, weighted by ``lambda_qfilter``).
-        Both reach the actor only: the critic's values are constants of the filter."""
-        pi_a = self.actor_fn(actor, segments.obs)
-        critic = jax.lax.stop_gradient(critic)
-        q_e = self.critic_fn(critic, segments.obs, segments.action)
-        q_pi = self.critic_fn(critic, segments.obs, pi_a)
-        bc = losses.bc_actor_loss(pi_a, segments.action, segments.mask)
-        qf = losses.qfilter_bc_loss(pi_a, segments.action, q_e, q_pi, segments.mask, lambda_qfilter)
-        return bc, qf
+    def _passes(self, actor, critic, batch: Transition, segments, expert: bool):
+        """The replay batch's Q(s, a) and Q(s, pi(s)) (critic stopped), with the segments'
+        values ``demo`` from the same passes: ``pi`` = pi(s*), ``q_expert`` = Q(s*, a*),
+        ``v_policy`` = Q(s*, pi(s*)) with the critic stopped (the policy term's and the
+        Q-filter's) and, with ``expert``, ``v_critic`` = Q(s*, pi(s*)) with the policy
+        stopped (the hinge's); each ``[B, L]`` (``pi`` ``[B, L, A]``). Row for row the
+        values of separate passes: every layer is per row."""
+        if not self.config.batched_passes:  # a pass per term: the same values
+            sg = jax.lax.stop_gradient
+            pi_s = self.actor_fn(actor, segments.obs)
+            demo = {
+                "pi": pi_s,
+                "q_expert": self.critic_fn(critic, segments.obs, segments.action),
+                "v_policy": self.critic_fn(sg(critic), segments.obs, pi_s),
+            }
+            if expert:
+                demo["v_critic"] = self.critic_fn(critic, segments.obs, sg(pi_s))
+            q = self.critic_fn(critic, batch.obs, batch.action)
+            return q, self.critic_fn(sg(critic), batch.obs, self.actor_fn(actor, batch.obs)), demo
+        n, shape = batch.obs.shape[0], segments.mask.shape
+        s_obs = segments.obs.reshape(-1, segments.obs.shape[-1])
+        s_act = segments.action.reshape(-1, segments.action.shape[-1])
+        pi = self.actor_fn(actor, jnp.concatenate([batch.obs, s_obs]))
+        pi_s = pi[n:]
+        obs = [batch.obs, s_obs] + ([s_obs] if expert else [])
+        act = [batch.action, s_act] + ([jax.lax.stop_gradient(pi_s)] if expert else [])
+        q_live = self.critic_fn(critic, jnp.concatenate(obs), jnp.concatenate(act))
+        q_stop = self.critic_fn(
+            jax.lax.stop_gradient(critic), jnp.concatenate([batch.obs, s_obs]), pi
+        )
+        m = s_obs.shape[0]
+        demo = {
+            "pi": pi_s.reshape(shape + pi_s.shape[-1:]),
+            "q_expert": q_live[n : n + m].reshape(shape),
+            "v_policy": q_stop[n:].reshape(shape),
+        }
+        if expert:
+            demo["v_critic"] = q_live[n + m :].reshape(shape)
+        return q_live[:n], q_stop[:n], demo
 
     def update(
         self, state: DDPGState, hyper: DDPGHyper, demo_arrays, expert: bool = True
     ) -> tuple[DDPGState, dict]:
-        """One gradient update; pretraining or plain by ``lax.cond`` inside the same trace.
-        ``expert=False`` (static) traces the plain update alone, for a batch that is past
-        pretraining (``chunk``'s ``any_pretraining``)."""
+        """One gradient update. With demonstrations and ``expert`` (static), the pretraining
+        update, its demonstration terms and gradient clip switched off by the traced
+        ``train_steps < pretrain_updates`` (a mask, not a cond: under ``vmap`` a cond with a
+        per-run predicate becomes a select that computes both updates); ``expert=False``
+        traces the plain update alone, for a chunk where no run pretrains (``chunk``)."""
         key, k_batch, k_demo = jax.random.split(state.key, 3)
         cfg = self.config
         if cfg.demo_transitions:  # DDPGfD / RLPD: a share demo_ratio of demonstration rows
@@ -244,36 +290,25 @@ class DDPG:
             batch = buffer_sample(state.buffer, k_batch, cfg.batch_size)
         params = (state.actor, state.critic)
         target = (state.target_actor, state.target_critic)
-
-        def grads_for(pretrain):
-            def f(_):
-                whole_run = cfg.whole_run_segments
-                segs = self.demo_sample(demo_arrays, k_demo) if pretrain or whole_run else None
-                (_, aux), g = jax.value_and_grad(self.loss, has_aux=True)(
-                    params, target, batch, segs, hyper, pretrain
-                )
-                aux.update(
-                    actor_grad_norm=optax.tree.norm(g[0]), critic_grad_norm=optax.tree.norm(g[1])
-                )
-                if pretrain:
-                    g = tuple(_clip(x, hyper.pretrain_clip_norm) for x in g)
-                return g, aux
-
-            return f
-
-        if self.with_demos:
-            in_pretrain = state.train_steps < hyper.pretrain_updates
-            if expert:
-                grads, aux = jax.lax.cond(in_pretrain, grads_for(True), grads_for(False), None)
-            else:
-                grads, aux = grads_for(False)(None)
-            aux["pretraining"] = in_pretrain.astype(jnp.float32)
-        else:
-            grads, aux = grads_for(False)(None)
-            aux["pretraining"] = jnp.float32(0.0)
+        pretrain = self.with_demos and expert
+        in_pretrain = (
+            state.train_steps < hyper.pretrain_updates if self.with_demos else jnp.bool_(False)
+        )
+        segs = None
+        if pretrain or (self.with_demos and cfg.whole_run_segments):
+            segs = self.demo_sample(demo_arrays, k_demo)
+        phase = in_pretrain.astype(jnp.float32) if pretrain else None
+        (_, aux), g = jax.value_and_grad(self.loss, has_aux=True)(
+            params, target, batch, segs, hyper, phase
+        )
+        aux.update(actor_grad_norm=optax.tree.norm(g[0]), critic_grad_norm=optax.tree.norm(g[1]))
+        if pretrain:
+            keep = lambda clipped, x: jnp.where(in_pretrain, clipped, x)  # noqa: E731
+            g = tuple(jax.tree.map(keep, _clip(x, hyper.pretrain_clip_norm), x) for x in g)
+        aux["pretraining"] = in_pretrain.astype(jnp.float32)
         if cfg.demo_transitions:
             aux["demo_share"] = jnp.mean(from_demo.astype(jnp.float32))
-        g_actor, g_critic = grads
+        g_actor, g_critic = g
         actor, actor_opt = _adam_step(
             self.optimizer, g_actor, state.actor_opt, state.actor, hyper.actor_lr
         )
@@ -388,15 +423,21 @@ class DDPG:
         aux["learning"] = can_learn.astype(jnp.float32)
         return state, (stats, aux)
 
+    def pretraining(self, state: DDPGState, hyper: DDPGHyper) -> jax.Array:
+        """Whether the run pretrains at its next update (``chunk``'s ``any_pretraining``)."""
+        return jnp.logical_and(self.with_demos, state.train_steps < hyper.pretrain_updates)
+
     def chunk(self, state: DDPGState, hyper: DDPGHyper, demo_arrays=None, any_pretraining=None):
         """``iterations_per_chunk`` iterations in one scan. Pure; jit and vmap it.
 
-        Under ``vmap`` the per-run cond between the pretraining and the plain update has a
-        batched predicate, so it becomes a select: every run computes the expert loss at every
-        update, pretraining or not. ``any_pretraining``, an unbatched bool (``in_axes=None``;
-        ``jaxpre.sweep.any_pretraining`` of the batch), chooses between that scan and one of
-        plain updates alone, under a cond that stays a cond: once no run of the batch is
-        pretraining the expert loss is not computed at all. None: the first scan always."""
+        With demonstrations, ``any_pretraining`` (a bool, unbatched under ``vmap``) chooses
+        between a scan of pretraining updates (their terms masked off once a run's
+        pretraining ends, ``update``) and one of plain updates, so that pretraining's work
+        stops with it: pass ``pretraining(state, hyper)`` for one run, and
+        ``jaxpre.sweep.any_pretraining`` of the batch with ``in_axes=None`` under ``vmap``
+        (a per-run predicate there would turn the cond into a select that computes both
+        scans, the physics twice). None: the pretraining scan always (correct, and dearer
+        once pretraining is over)."""
         self.trace_count.append(1)
         if self.with_demos and demo_arrays is None:
             raise ValueError("this DDPG was built with demonstrations: pass demo_arrays")
@@ -408,7 +449,9 @@ class DDPG:
 
             return run
 
-        if any_pretraining is None or not self.with_demos:
+        if not self.with_demos:
+            state, (stats, aux) = scan(False)(state)
+        elif any_pretraining is None:
             state, (stats, aux) = scan(True)(state)
         else:
             state, (stats, aux) = jax.lax.cond(any_pretraining, scan(True), scan(False), state)

@@ -122,9 +122,14 @@ class DDPGConfig:
     bc_terms: bool = False
     """The behaviour-cloning terms (``DDPGHyper.lambda_bc``, ``lambda_qfilter``: BC and
     Q-filtered BC on the demonstration segments) in the program. Static: off, the
-    pretraining update computes the paper's expert terms alone; the BC terms are an actor
-    and two critic passes over the expert batch, and their traced weights cannot be
-    compiled away at 0."""
+    pretraining update computes the paper's expert terms alone. The BC terms read the
+    values of those terms' network passes (no pass of their own), but their traced weights
+    cannot be compiled away at 0."""
+    batched_passes: bool = True
+    """The demonstration segments' states go through the replay batch's network passes
+    (one actor and two critic passes per update, as in plain DDPG). False: a pass per term
+    (one actor and three critic passes more), the same values; kept for
+    ``experiments/bench_gate.py --separate-passes``."""
 
     def __post_init__(self):
         check_fields(self, CONFIG_RULES, default=None)

@@ -80,7 +80,7 @@ def train_ddpg(
     arrays = demo_arrays(demos, config) if demos is not None else None
     k_init, k_eval = jax.random.split(jax.random.PRNGKey(seed))
     state = jax.jit(agent.init)(k_init, h)
-    chunk = jax.jit(agent.chunk)
+    chunk = jax.jit(lambda s, h, d: agent.chunk(s, h, d, agent.pretraining(s, h)))
     evaluate = jax.jit(agent.evaluate)
     manifest = make_manifest(
         algo=algo,

@@ -5,7 +5,8 @@
 
 The Cartesian product of the grid axes and the seeds is flattened into one batch axis
 ``b = point * num_seeds + seed_index``. The whole batch trains in
-``jit(vmap(agent.chunk, in_axes=(0, 0, None)))``: the train states (replay buffers included)
+``jit(vmap(agent.chunk, in_axes=(0, 0, None, None)))`` (the last argument the batch's
+``any_pretraining``, unbatched): the train states (replay buffers included)
 and the ``DDPGHyper`` values carry the batch axis, the demonstration arrays are shared.
 Initialisation, the drain of the folded evaluation and the separate evaluation are vmapped
 the same way. Run ``b`` with seed ``s`` uses the keys of ``train_ddpg(..., seed=s)``
@@ -324,8 +325,8 @@ def any_pretraining(state, hyper, frozen=None) -> jax.Array:
     pretraining at the start of a chunk, as one unbatched bool; runs ``frozen`` [B] (diverged,
     ``freeze_diverged``: their step count no longer moves) do not count. ``train_steps`` only
     grows, so a batch that is past pretraining at a chunk's start stays past it for the whole
-    chunk: under this cond the chunk skips the expert loss that the vmapped per-run cond (a
-    select) would compute for every run (``DDPG.chunk``)."""
+    chunk: under this cond the chunk skips the expert terms that each run's pretraining
+    update would otherwise compute, masked off, for the rest of the run (``DDPG.chunk``)."""
     pretraining = state.train_steps < hyper.pretrain_updates
     if frozen is not None:
         pretraining = pretraining & ~frozen

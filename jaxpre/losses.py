@@ -271,18 +271,10 @@ def ddpg_expert_loss(
     q_expert = critic_fn(critic_params, obs, action)
     v_critic = critic_fn(critic_params, obs, jax.lax.stop_gradient(pi_a))
     v_policy = critic_fn(jax.lax.stop_gradient(critic_params), obs, pi_a)
-    return _fused(
-        q_expert,
-        v_critic,
-        v_policy,
-        mask,
-        gamma,
-        lambda_q,
-        lambda_pi,
-        per_segment,
-        literal_sign,
-        reduction,
-    )
+    return ddpg_expert_terms(
+        q_expert, v_critic, v_policy, mask, gamma, lambda_q, lambda_pi,
+        per_segment=per_segment, literal_sign=literal_sign, reduction=reduction,
+    )  # fmt: skip
 
 
 def ddpg_expert_terms(

@@ -286,34 +286,39 @@ def test_hopper_terminates_and_resets_through_the_same_compiled_step():
     assert step._cache_size() == 1  # one compile for all 150 steps
 
 
+def _loss_inputs(agent, demos, cfg, seed=0, scale=1.0):
+    state = jax.jit(agent.init)(jax.random.PRNGKey(seed), HYPER.as_arrays())
+    segs = agent.demo_sample(ddpg.demo_arrays(demos, cfg), jax.random.PRNGKey(seed + 1))
+    rng = np.random.default_rng(seed)
+    n, o, a = cfg.batch_size, agent.env.observation_size, agent.env.action_size
+    batch = ddpg.Transition(
+        obs=jnp.asarray(rng.normal(size=(n, o)), jnp.float32),
+        action=jnp.asarray(rng.uniform(-1, 1, size=(n, a)), jnp.float32),
+        reward=jnp.asarray(rng.normal(size=n), jnp.float32),
+        next_obs=jnp.asarray(rng.normal(size=(n, o)), jnp.float32),
+        terminated=jnp.asarray(rng.uniform(size=n) < 0.2, jnp.float32),
+        truncated=jnp.zeros(n),
+    )
+    params = jax.tree.map(lambda x: x * scale, (state.actor, state.critic))
+    target = (state.target_actor, state.target_critic)
+    return params, target, batch, segs
+
+
 def test_traced_switches_select_the_sign_and_the_reduction_without_retracing(demos):
     """DDPGHyper.literal_sign / expert_mean reach the expert loss as traced 0/1 scalars: each
     combination equals jaxpre.losses with the static choice, all in one compiled loss."""
     from jaxpre import losses
 
     agent = ddpg.make_ddpg(TOY, demos)
-    state = jax.jit(agent.init)(jax.random.PRNGKey(0), HYPER.as_arrays())
-    segs = agent.demo_sample(ddpg.demo_arrays(demos, TOY), jax.random.PRNGKey(1))
-    rng = np.random.default_rng(0)
-    n, o, a = TOY.batch_size, agent.env.observation_size, agent.env.action_size
-    batch = ddpg.Transition(
-        obs=jnp.asarray(rng.normal(size=(n, o)), jnp.float32),
-        action=jnp.asarray(rng.uniform(-1, 1, size=(n, a)), jnp.float32),
-        reward=jnp.asarray(rng.normal(size=n), jnp.float32),
-        next_obs=jnp.asarray(rng.normal(size=(n, o)), jnp.float32),
-        terminated=jnp.zeros(n),
-        truncated=jnp.zeros(n),
-    )
-    params = (state.actor, state.critic)
-    target = (state.target_actor, state.target_critic)
+    params, target, batch, segs = _loss_inputs(agent, demos, TOY)
     f = jax.jit(lambda h: agent.loss(params, target, batch, segs, h, True))
     seen = {}
     for lit, mean in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)):
         h = HYPER.replace(literal_sign=lit, expert_mean=mean).as_arrays()
         _, aux = f(h)
         ref = losses.ddpg_expert_loss(
-            state.critic,
-            state.actor,
+            params[1],
+            params[0],
             agent.critic_fn,
             agent.actor_fn,
             segs.obs,
@@ -347,25 +352,6 @@ def test_switches_from_the_command_line():
         cli_train.ddpg_from_args(cli_train.TrainDDPG(set=("expert_mean=0.5",)))
 
 
-def _loss_inputs(agent, demos, cfg, seed=0):
-    state = jax.jit(agent.init)(jax.random.PRNGKey(seed), HYPER.as_arrays())
-    segs = agent.demo_sample(ddpg.demo_arrays(demos, cfg), jax.random.PRNGKey(seed + 1))
-    rng = np.random.default_rng(seed)
-    n, o, a = cfg.batch_size, agent.env.observation_size, agent.env.action_size
-    batch = ddpg.Transition(
-        obs=jnp.asarray(rng.normal(size=(n, o)), jnp.float32),
-        action=jnp.asarray(rng.uniform(-1, 1, size=(n, a)), jnp.float32),
-        reward=jnp.asarray(rng.normal(size=n), jnp.float32),
-        next_obs=jnp.asarray(rng.normal(size=(n, o)), jnp.float32),
-        terminated=jnp.asarray(rng.uniform(size=n) < 0.2, jnp.float32),
-        truncated=jnp.zeros(n),
-    )
-    # an actor and a critic that disagree with the expert in both directions (the hinge on)
-    params = jax.tree.map(lambda x: x * 3.0, (state.actor, state.critic))
-    target = (state.target_actor, state.target_critic)
-    return params, target, batch, segs
-
-
 @pytest.mark.parametrize("bc,batched", [(False, True), (True, True), (True, False)])
 def test_batched_passes_equal_the_losses_term_by_term(demos, bc, batched):
     """The pretraining loss runs the demonstration segments through the replay batch's
@@ -378,7 +364,8 @@ def test_batched_passes_equal_the_losses_term_by_term(demos, bc, batched):
 
     cfg = dataclasses.replace(TOY, bc_terms=bc, batched_passes=batched)
     agent = ddpg.make_ddpg(cfg, demos)
-    params, target, batch, segs = _loss_inputs(agent, demos, cfg)
+    # an actor and a critic that disagree with the expert in both directions (the hinge on)
+    params, target, batch, segs = _loss_inputs(agent, demos, cfg, scale=3.0)
     h = HYPER.replace(lambda_bc=0.7, lambda_qfilter=0.4, lambda_q=1.3, lambda_pi=0.8)
     ha = h.as_arrays()
 

@@ -9,7 +9,7 @@ import sys
 import jax
 import numpy as np
 
-from jaxpre.agents.ddpg import FINITE_METRICS, demo_arrays, make_ddpg
+from jaxpre.agents.ddpg import DDPG, FINITE_METRICS, demo_arrays, make_ddpg
 from jaxpre.agents.ddpg_config import DDPGConfig, DDPGHyper
 from jaxpre.agents.ddpg_methods import check_method_needs
 from jaxpre.agents.eval_slots import folded_rows
@@ -80,7 +80,10 @@ def train_ddpg(
     arrays = demo_arrays(demos, config) if demos is not None else None
     k_init, k_eval = jax.random.split(jax.random.PRNGKey(seed))
     state = jax.jit(agent.init)(k_init, h)
-    chunk = jax.jit(lambda s, h, d: agent.chunk(s, h, d, agent.pretraining(s, h)))
+    if isinstance(agent, DDPG):  # its chunk skips pretraining's work once the run is past it
+        chunk = jax.jit(lambda s, h, d: agent.chunk(s, h, d, agent.pretraining(s, h)))
+    else:
+        chunk = jax.jit(agent.chunk)
     evaluate = jax.jit(agent.evaluate)
     manifest = make_manifest(
         algo=algo,

@@ -3,7 +3,7 @@
 A run's pretraining update masks its expert terms off when its pretraining ends (under
 ``vmap`` a per-run cond would be a select computing both updates), so without a gate
 every run of a sweep computes the expert terms at every update, before and after its
-pretraining ends. The sweep's program puts that scan under a cond on
+pretraining ends. The sweep's program puts the updates under a cond on
 ``jaxpre.sweep.any_pretraining`` (unbatched), whose other branch has the plain updates
 alone. This times Figure 2's program (both arms x seeds of one task at one scale,
 ``experiments/fig2.py``) chunk by chunk, the rows interleaved:

@@ -211,7 +211,7 @@ def _subjaxprs(eqn):
 
 def test_a_batch_past_pretraining_does_not_compute_the_expert_loss(demos, swept):
     """Vmapped, a cond with a per-run predicate becomes a select that computes both
-    branches; the program's chunk puts its scan of pretraining updates under a cond on
+    branches; the program's chunk puts its pretraining updates under a cond on
     ``sweep.any_pretraining``, unbatched, whose other branch has the plain updates alone
     (matrix products over fewer rows), and the gate reads the batch. (That the gated program equals
     the separate runs, across the chunk where pretraining ends, is the test above.)"""

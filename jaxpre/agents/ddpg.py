@@ -402,24 +402,38 @@ class DDPG:
             evals=evals, env_state=self.step_env.reset_where(state.env_state, mask)
         )
 
-    def iteration(self, state, hyper, demo_arrays, expert: bool = True):
+    def iteration(self, state, hyper, demo_arrays, expert=True):
+        """One env step and its updates. ``expert``: True, the pretraining updates; False,
+        the plain ones; a bool array (unbatched under ``vmap``), a cond between the two
+        (the physics stays outside it, compiled once)."""
         if self.config.eval_slots:
             state = self.take_snapshot(state)
         state, stats = self.env_step(state, hyper)
         can_learn = state.buffer.size >= self.config.learning_starts
 
-        def learn(s):
-            def one(s, _):
-                return self.update(s, hyper, demo_arrays, expert)
+        def learn(pretrain: bool):
+            def run(s):
+                def one(s, _):
+                    return self.update(s, hyper, demo_arrays, pretrain)
 
-            s, aux = jax.lax.scan(one, s, None, length=self.config.updates_per_step)
-            return s, jax.tree.map(jnp.mean, aux)
+                s, aux = jax.lax.scan(one, s, None, length=self.config.updates_per_step)
+                return s, jax.tree.map(jnp.mean, aux)
+
+            return run
 
         def skip(s):
-            _, aux = jax.eval_shape(learn, s)
+            _, aux = jax.eval_shape(learn(False), s)
             return s, jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), aux)
 
-        state, aux = jax.lax.cond(can_learn, learn, skip, state)
+        def updates(pretrain: bool):
+            # under vmap can_learn is per run, so this cond is a select, and a cond inside
+            # it would be one too: the gate goes outside
+            return lambda s: jax.lax.cond(can_learn, learn(pretrain), skip, s)
+
+        if isinstance(expert, bool):
+            state, aux = updates(expert)(state)
+        else:
+            state, aux = jax.lax.cond(expert, updates(True), updates(False), state)
         aux["learning"] = can_learn.astype(jnp.float32)
         return state, (stats, aux)
 
@@ -430,31 +444,26 @@ class DDPG:
     def chunk(self, state: DDPGState, hyper: DDPGHyper, demo_arrays=None, any_pretraining=None):
         """``iterations_per_chunk`` iterations in one scan. Pure; jit and vmap it.
 
-        With demonstrations, ``any_pretraining`` (a bool, unbatched under ``vmap``) chooses
-        between a scan of pretraining updates (their terms masked off once a run's
-        pretraining ends, ``update``) and one of plain updates, so that pretraining's work
-        stops with it: pass ``pretraining(state, hyper)`` for one run, and
+        With demonstrations, ``any_pretraining`` (a bool, unbatched under ``vmap``) chooses,
+        for the chunk, between pretraining updates (their terms masked off once a run's
+        pretraining ends, ``update``) and plain ones, so that pretraining's work stops
+        with it: pass ``pretraining(state, hyper)`` for one run, and
         ``jaxpre.sweep.any_pretraining`` of the batch with ``in_axes=None`` under ``vmap``
-        (a per-run predicate there would turn the cond into a select that computes both
-        scans, the physics twice). None: the pretraining scan always (correct, and dearer
-        once pretraining is over)."""
+        (a per-run predicate there would turn the cond into a select that computes both).
+        None: the pretraining updates always (correct, and dearer once pretraining is
+        over)."""
         self.trace_count.append(1)
         if self.with_demos and demo_arrays is None:
             raise ValueError("this DDPG was built with demonstrations: pass demo_arrays")
 
-        def scan(expert):
-            def run(s):
-                body = lambda s, _: self.iteration(s, hyper, demo_arrays, expert)
-                return jax.lax.scan(body, s, None, length=self.config.iterations_per_chunk)
-
-            return run
-
         if not self.with_demos:
-            state, (stats, aux) = scan(False)(state)
-        elif any_pretraining is None:
-            state, (stats, aux) = scan(True)(state)
+            expert = False
         else:
-            state, (stats, aux) = jax.lax.cond(any_pretraining, scan(True), scan(False), state)
+            expert = True if any_pretraining is None else jnp.asarray(any_pretraining, bool)
+        body = lambda s, _: self.iteration(s, hyper, demo_arrays, expert)  # noqa: E731
+        state, (stats, aux) = jax.lax.scan(
+            body, state, None, length=self.config.iterations_per_chunk
+        )
         folded = chunk_eval_metrics(
             stats.pop("eval", None), state.evals, self.config.eval_records_per_chunk
         )

@@ -65,13 +65,13 @@ __all__ = [
     "ddpg_actor_loss",
     "ddpg_critic_loss",
     "ddpg_expert_loss",
-    "ddpg_expert_terms",
     "discrete_expert_loss",
     "entropy",
     "expert_advantage_sum",
     "expert_critic_hinge",
     "expert_policy_term",
     "expert_step_weights",
+    "expert_terms",
     "qfilter_bc_loss",
     "retrace_targets",
     "trust_region_projection",
@@ -215,12 +215,35 @@ def expert_policy_term(x: jax.Array) -> jax.Array:
     return jnp.mean(x)
 
 
-def _fused(
-    q_a, v_critic, v_policy, mask, gamma, lambda_q, lambda_pi, per_segment, literal_sign, reduction
-):
-    """Both terms from per-step values ``[B, L]``: the hinge on X built from ``v_critic``
-    (policy stopped by the caller), the policy term on X built from ``v_policy`` (critic
-    stopped by the caller) with the expert's Q held fixed."""
+def expert_terms(
+    q_a: jax.Array,
+    v_critic: jax.Array,
+    v_policy: jax.Array,
+    mask: jax.Array,
+    gamma,
+    lambda_q=1.0,
+    lambda_pi=1.0,
+    *,
+    per_segment: bool = False,
+    literal_sign=False,
+    reduction="discounted_sum",
+) -> ExpertLoss:
+    """Both pretraining terms from per-step values ``[B, L]``, for any actor-critic: the
+    hinge on X built from ``v_critic`` (the policy stopped by the caller), the policy term
+    on X built from ``v_policy`` (the critic stopped by the caller), the expert's Q held
+    fixed in the policy term. ``ddpg_expert_loss``, ``discrete_expert_loss`` and
+    ``continuous_expert_loss`` build the values from their networks; ``jaxpre.agents.ddpg``
+    from passes it shares with the replay batch.
+
+    Args:
+      q_a: Q(s*, a*); v_critic: V(s*) as the critic sees it; v_policy: V(s*) as the policy
+        sees it; mask: 1 for real steps, 0 past an episode's end (all ``[B, L]``).
+      gamma, lambda_q, lambda_pi, per_segment, literal_sign, reduction: as in
+        ``ddpg_expert_loss``.
+    """
+    _check("mask", mask, ndim=2)
+    for name, x in (("q_a", q_a), ("v_critic", v_critic), ("v_policy", v_policy)):
+        _check(name, x, shape=mask.shape)
     w = jax.lax.stop_gradient(expert_step_weights(mask, gamma, reduction))
     x_critic = jnp.sum(w * (q_a - v_critic), axis=-1)
     x_policy = jnp.sum(w * (jax.lax.stop_gradient(q_a) - v_policy), axis=-1)
@@ -271,50 +294,10 @@ def ddpg_expert_loss(
     q_expert = critic_fn(critic_params, obs, action)
     v_critic = critic_fn(critic_params, obs, jax.lax.stop_gradient(pi_a))
     v_policy = critic_fn(jax.lax.stop_gradient(critic_params), obs, pi_a)
-    return ddpg_expert_terms(
+    return expert_terms(
         q_expert, v_critic, v_policy, mask, gamma, lambda_q, lambda_pi,
         per_segment=per_segment, literal_sign=literal_sign, reduction=reduction,
     )  # fmt: skip
-
-
-def ddpg_expert_terms(
-    q_expert: jax.Array,
-    v_critic: jax.Array,
-    v_policy: jax.Array,
-    mask: jax.Array,
-    gamma,
-    lambda_q=1.0,
-    lambda_pi=1.0,
-    *,
-    per_segment: bool = False,
-    literal_sign=False,
-    reduction="discounted_sum",
-) -> ExpertLoss:
-    """``ddpg_expert_loss`` from the network's values, for a caller that batches the passes
-    (``jaxpre.agents.ddpg`` runs them with the replay batch's). The caller places the
-    stop-gradients as ``ddpg_expert_loss`` does.
-
-    Args:
-      q_expert: ``[B, L]`` Q(s*, a*); v_critic: ``[B, L]`` Q(s*, pi(s*)) with the policy's
-        action stopped; v_policy: ``[B, L]`` Q(s*, pi(s*)) with the critic stopped.
-      mask, gamma, lambda_q, lambda_pi, per_segment, literal_sign, reduction: as in
-        ``ddpg_expert_loss``.
-    """
-    _check("mask", mask, ndim=2)
-    for name, x in (("q_expert", q_expert), ("v_critic", v_critic), ("v_policy", v_policy)):
-        _check(name, x, shape=mask.shape)
-    return _fused(
-        q_expert,
-        v_critic,
-        v_policy,
-        mask,
-        gamma,
-        lambda_q,
-        lambda_pi,
-        per_segment,
-        literal_sign,
-        reduction,
-    )
 
 
 def discrete_expert_loss(
@@ -350,18 +333,10 @@ def discrete_expert_loss(
     q_a = jnp.take_along_axis(q_values, action[..., None], axis=-1)[..., 0]
     v_critic = jnp.sum(jax.lax.stop_gradient(pi) * q_values, axis=-1)
     v_policy = jnp.sum(pi * jax.lax.stop_gradient(q_values), axis=-1)
-    return _fused(
-        q_a,
-        v_critic,
-        v_policy,
-        mask,
-        gamma,
-        lambda_q,
-        lambda_pi,
-        per_segment,
-        literal_sign,
-        reduction,
-    )
+    return expert_terms(
+        q_a, v_critic, v_policy, mask, gamma, lambda_q, lambda_pi,
+        per_segment=per_segment, literal_sign=literal_sign, reduction=reduction,
+    )  # fmt: skip
 
 
 # -------------------------------------------------------------------------- DDPG
@@ -973,18 +948,10 @@ def continuous_expert_loss(
     q_expert = sdn_q_tilde(v, adv_a, adv_u)
     _, adv_u_pi = critic_fn(sg(critic_params), obs_n, u)
     v_policy = sg(v) + jnp.mean(adv_u_pi, axis=-1) - sg(jnp.mean(adv_u, axis=-1))
-    return _fused(
-        q_expert,
-        v,
-        v_policy,
-        mask,
-        gamma,
-        lambda_q,
-        lambda_pi,
-        per_segment,
-        literal_sign,
-        reduction,
-    )
+    return expert_terms(
+        q_expert, v, v_policy, mask, gamma, lambda_q, lambda_pi,
+        per_segment=per_segment, literal_sign=literal_sign, reduction=reduction,
+    )  # fmt: skip
 
 
 __all__ += [

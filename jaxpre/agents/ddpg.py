@@ -16,7 +16,7 @@ completes the last ones after the last chunk. ``evaluate`` is the separate evalu
 ``eval_envs`` sequential episodes of one actor. Simulation steps (env transitions, summed over envs)
 and training steps (gradient updates) are counted apart. While
 ``train_steps < hyper.pretrain_updates`` (and demonstrations are given) each update adds
-the paper's two terms (``jaxpre.losses.ddpg_expert_terms``, the values of
+the paper's two terms (``jaxpre.losses.expert_terms``, the values of
 ``ddpg_expert_loss``) on a batch of demonstration segments and clips each network's
 gradient to ``hyper.pretrain_clip_norm``; after that the same compiled program is plain
 DDPG. The critic and actor gradients come from one fused loss, evaluated at the same
@@ -177,13 +177,16 @@ class DDPG:
         actor, critic = params
         t_actor, t_critic = target
         q_next = self.critic_fn(t_critic, batch.next_obs, self.actor_fn(t_actor, batch.next_obs))
-        if segments is None:
+        expert = phase is not None
+        if segments is not None and self.config.batched_passes:
+            q, q_pi, demo = self._batched_passes(actor, critic, batch, segments, expert)
+        else:
             q = self.critic_fn(critic, batch.obs, batch.action)
             q_pi = self.critic_fn(
                 jax.lax.stop_gradient(critic), batch.obs, self.actor_fn(actor, batch.obs)
             )
-        else:
-            q, q_pi, demo = self._passes(actor, critic, batch, segments, expert=phase is not None)
+            if segments is not None:  # batched_passes=False
+                demo = self._separate_passes(actor, critic, segments, expert)
         td = jax.vmap(losses.ddpg_critic_loss, in_axes=(0, 0, 0, 0, None))(
             q, batch.reward, batch.terminated, q_next, hyper.gamma
         )
@@ -200,7 +203,7 @@ class DDPG:
             return total, aux
         on = None if phase is None else jnp.asarray(phase, jnp.float32) > 0.5
         if on is not None:
-            e = losses.ddpg_expert_terms(
+            e = losses.expert_terms(
                 demo["q_expert"],
                 demo["v_critic"],
                 demo["v_policy"],
@@ -232,25 +235,28 @@ class DDPG:
             )
         return total, aux
 
-    def _passes(self, actor, critic, batch: Transition, segments, expert: bool):
-        """The replay batch's Q(s, a) and Q(s, pi(s)) (critic stopped), with the segments'
-        values ``demo`` from the same passes: ``pi`` = pi(s*), ``q_expert`` = Q(s*, a*),
-        ``v_policy`` = Q(s*, pi(s*)) with the critic stopped (the policy term's and the
-        Q-filter's) and, with ``expert``, ``v_critic`` = Q(s*, pi(s*)) with the policy
-        stopped (the hinge's); each ``[B, L]`` (``pi`` ``[B, L, A]``). Row for row the
-        values of separate passes: every layer is per row."""
-        if not self.config.batched_passes:  # a pass per term: the same values
-            sg = jax.lax.stop_gradient
-            pi_s = self.actor_fn(actor, segments.obs)
-            demo = {
-                "pi": pi_s,
-                "q_expert": self.critic_fn(critic, segments.obs, segments.action),
-                "v_policy": self.critic_fn(sg(critic), segments.obs, pi_s),
-            }
-            if expert:
-                demo["v_critic"] = self.critic_fn(critic, segments.obs, sg(pi_s))
-            q = self.critic_fn(critic, batch.obs, batch.action)
-            return q, self.critic_fn(sg(critic), batch.obs, self.actor_fn(actor, batch.obs)), demo
+    def _separate_passes(self, actor, critic, segments, expert: bool):
+        """The segments' values that the demonstration terms read, a pass per term:
+        ``pi`` = pi(s*) ``[B, L, A]``, ``q_expert`` = Q(s*, a*), ``v_policy`` = Q(s*, pi(s*))
+        with the critic stopped (the policy term's and the Q-filter's) and, with
+        ``expert``, ``v_critic`` = Q(s*, pi(s*)) with the policy stopped (the hinge's);
+        each ``[B, L]``."""
+        sg = jax.lax.stop_gradient
+        pi_s = self.actor_fn(actor, segments.obs)
+        demo = {
+            "pi": pi_s,
+            "q_expert": self.critic_fn(critic, segments.obs, segments.action),
+            "v_policy": self.critic_fn(sg(critic), segments.obs, pi_s),
+        }
+        if expert:
+            demo["v_critic"] = self.critic_fn(critic, segments.obs, sg(pi_s))
+        return demo
+
+    def _batched_passes(self, actor, critic, batch: Transition, segments, expert: bool):
+        """The replay batch's Q(s, a) and Q(s, pi(s)) (critic stopped), with the values of
+        ``_separate_passes`` from the same passes: one actor and two critic passes over the
+        replay and the segment rows together. Row for row the values of separate passes:
+        every layer is per row."""
         n, shape = batch.obs.shape[0], segments.mask.shape
         s_obs = segments.obs.reshape(-1, segments.obs.shape[-1])
         s_act = segments.action.reshape(-1, segments.action.shape[-1])
@@ -291,9 +297,7 @@ class DDPG:
         params = (state.actor, state.critic)
         target = (state.target_actor, state.target_critic)
         pretrain = self.with_demos and expert
-        in_pretrain = (
-            state.train_steps < hyper.pretrain_updates if self.with_demos else jnp.bool_(False)
-        )
+        in_pretrain = self.pretraining(state, hyper)
         segs = None
         if pretrain or (self.with_demos and cfg.whole_run_segments):
             segs = self.demo_sample(demo_arrays, k_demo)

@@ -27,7 +27,9 @@ noise="warn|warp|settotalmass|A.L.E:|Powered by Stella|^$"
 pack() {
   tr '\r' '\n' < "$J/log" | grep -v -i -E "$noise" > "$OUT/$name.log"
   # never the sweep checkpoints (replay buffers, GBs): they stay on the machine
-  tar czf "$OUT/$name.tgz" --exclude="*checkpoint*.npz" -C "$J" out
+  # written aside and renamed, so a call killed at its limit keeps the last whole archive
+  tar czf "$OUT/$name.tgz.part" --exclude="*checkpoint*.npz" -C "$J" out \
+    && mv -f "$OUT/$name.tgz.part" "$OUT/$name.tgz"
 }
 case "$phase" in
   start)

@@ -117,7 +117,7 @@ methods-cpu: $(STAMP)
 # The paper's Figure 3: ACER with and without pretraining, one run per game, arm and seed
 # (experiments/fig3.py; resumable: rerun the same command). GPU: the five games (each needs
 # data/demos/GAME.npz, `make demos-atari GAME=...`), 3 seeds, 5M frames per run. CPU:
-# Breakout, 3 seeds, 300k frames (a baseline run: 28 min on 2 cores shared with a test
+# Breakout, 5 seeds, 300k frames (a baseline run: 28 min on 2 cores shared with a test
 # run; results/README.md). fig3-plot redraws
 # results/fig3*/fig3.png and the docs/RESULTS.md tables from the committed logs.
 GAMES ?= airraid,breakout,carnival,crazyclimber,gopher

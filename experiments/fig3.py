@@ -20,7 +20,7 @@ chunk; resumable the same way).
 Scales (``SCALES``), both the 'paper' ACER preset (16 envs, 20-step rollouts, replay ratio
 4, 5,000 frames of replay per env, entropy 0.001, lambda_Q = lambda_pi = 1; README
 "Presets"): ``gpu`` 5M frames per run and 3 seeds; ``cpu`` Breakout only (the one game with
-shipped demonstrations), 300k frames, 3 seeds. The paper gives no ACER pretraining length;
+shipped demonstrations), 300k frames, 5 seeds. The paper gives no ACER pretraining length;
 both scales pretrain for the first 36% of the run, the share of the authors' released run
 (4M of 11M agent steps, ``jaxpre.agents.acer.AUTHORS``): 7,000 updates (about 1.8M frames)
 at ``gpu``, 420 (about 108k frames) at ``cpu``, at 5 updates per 1,280-frame iteration.
@@ -76,7 +76,7 @@ SCALES = {
     # 1,280 frames per iteration: 78 chunks of 50 iterations (64k frames) per run
     "gpu": Scale("paper", 5_000_000, 7_000, 3, GAMES, 50, 5, "results/fig3", "GPU"),
     # 24 chunks of up to 10 iterations (12,800 frames) per run
-    "cpu": Scale("paper", 300_000, 420, 3, ("breakout",), 10, 5, "results/fig3-cpu", "CPU"),
+    "cpu": Scale("paper", 300_000, 420, 5, ("breakout",), 10, 5, "results/fig3-cpu", "CPU"),
 }
 
 ARMS = (

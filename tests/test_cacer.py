@@ -3,7 +3,7 @@ targets against a loop, short end-to-end runs with and without demonstrations th
 DDPG's driver, and resume from a checkpoint equal to an uninterrupted run. The runs are on
 the physics-free 'toy' env (a CACER program on MJX's halfcheetah took 240 s to compile on 2
 CPU cores; the agent meets the env only through ``VecEnv``, whose MJX path test_ddpg runs);
-the GPU runs (``experiments/gpu_cacer.py``) are on MJX."""
+the comparison runs (``experiments/cacer_compare.py``) are on MJX."""
 
 import dataclasses
 import json

@@ -11,7 +11,8 @@ checkpoint, with its replay, is deleted when the run ends). The pretrained arm l
 data/demos/ENV.npz. ``--arms`` lets the two arms run as two processes. ``summary`` (also
 the end of ``run``): OUT/ENV/summary.json (final return and AUC of the folded evaluations,
 means with 95% bootstrap CIs over seeds, the difference, the efficiency factor) and
-OUT/ENV/returns.png (mean and 95% band per arm), from the finished runs on disk.
+OUT/ENV/returns.png (mean and 95% band per arm, pretraining's mean end), from the finished
+runs on disk.
 
 Scales (``SCALES``): ``gpu`` the 'gpu' preset (128 envs, 50-step rollouts), 4 seeds, 1M
 simulation steps, halfcheetah and hopper; ``cpu`` the settings of the committed CPU run
@@ -35,7 +36,7 @@ import numpy as np
 
 from jaxpre import report, stats
 from jaxpre.agents.cacer_config import CONFIG_PRESETS, QUICKSTART_HYPER, CACERConfig, CACERHyper
-from jaxpre.plotting import eval_curve, read_evals
+from jaxpre.plotting import eval_curve, pretrain_end, read_evals, read_log
 
 ARMS = ("baseline", "pretrained")
 PRETRAIN_SHARE = 0.36  # of the run's updates (fig3.py: 4M of the authors' 11M agent steps)
@@ -150,8 +151,12 @@ def summary(envs, out: Path) -> None:
         steps = np.array(sorted(set(arms["baseline"][0]) & set(arms["pretrained"][0])))
         curves = {a: y[:, np.isin(x, steps)] for a, (x, y) in arms.items()}
         row = stats.compare(steps, curves["baseline"], curves["pretrained"])
+        ends = [pretrain_end(read_log(r), json.loads((r / "manifest.json").read_text()))
+                for r in d.glob("pretrained-s*") if (r / "done.json").exists()]  # fmt: skip
+        ends = [e for e in ends if e is not None]
+        row["pretrain_end"] = float(np.mean(ends)) if ends else None
         (d / "summary.json").write_text(json.dumps(row, indent=1) + "\n")
-        _plot(d / "returns.png", steps, curves, env_name)
+        _plot(d / "returns.png", steps, curves, env_name, row["pretrain_end"])
         print(
             f"{env_name}: final {report.row_ci(row, 'base_final')} (baseline) against "
             f"{report.row_ci(row, 'pre_final')} (pretrained), difference "
@@ -160,7 +165,7 @@ def summary(envs, out: Path) -> None:
         )
 
 
-def _plot(path: Path, steps, curves: dict, env_name: str) -> None:
+def _plot(path: Path, steps, curves: dict, env_name: str, end: float | None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -173,6 +178,8 @@ def _plot(path: Path, steps, curves: dict, env_name: str) -> None:
         label = f"{names[arm]} ({len(curves[arm])} seeds)"
         ax.plot(steps, m, color=color, label=label)
         ax.fill_between(steps, lo, hi, color=color, alpha=0.2)
+    if end is not None:
+        ax.axvline(end, color="k", ls="--", lw=1, label="pretraining ends (mean)")
     ax.set_xlabel("simulation steps")
     ax.set_ylabel("evaluation return")
     ax.set_title(f"continuous ACER, {env_name}: mean and 95% band over seeds")

@@ -53,6 +53,15 @@ def _write_run(d, steps, returns, done=True):
             w.writerow([i + 1, i, x, 0, y, "folded"])
     if done:
         (d / "done.json").write_text("{}")
+    # the log: cumulative updates per chunk; pretraining for the first 25 updates
+    with open(d / "log.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["chunk", "sim_steps", "train_steps", "pretraining"])
+        for i, x in enumerate(steps):
+            w.writerow([i, x, 10 * (i + 1), float(10 * (i + 1) <= 25)])
+    pre = d.name.startswith("pretrained")
+    manifest = {"demos": "d.npz" if pre else None, "hyper": {"pretrain_updates": 25 * pre}}
+    (d / "manifest.json").write_text(json.dumps(manifest))
 
 
 def test_summary_from_finished_runs(cc, tmp_path):
@@ -73,6 +82,8 @@ def test_summary_from_finished_runs(cc, tmp_path):
         assert row[k] == pytest.approx(want[k])
     # final return = the mean over the last 10% of steps: the last evaluation here
     assert row["pre_final_mean"] == pytest.approx(np.mean([7, 8, 6]))
+    # the first chunk whose cumulative updates reach 25 ends at step 20, in every run
+    assert row["pretrain_end"] == 20.0
     assert (task / "returns.png").stat().st_size > 0
 
 

@@ -16,11 +16,12 @@ runs on disk.
 
 Scales (``SCALES``): ``gpu`` the 'gpu' preset (128 envs, 50-step rollouts), 4 seeds, 1M
 simulation steps, halfcheetah and hopper; ``cpu`` the settings of the committed CPU run
-(``experiments/cacer_cpu.py``: the quickstart preset, 4 envs of 20-step rollouts, replay
-ratio 4 with at most 8 replay updates, Adam 5e-4, initial std 0.6), 5 seeds, 120k steps,
-halfcheetah. The paper gives no ACER pretraining length; as Figure 3 (``fig3.py``) the
-pretrained arm keeps the expert terms for the first 36% of its updates, the share of the
-authors' released ACER run (``pretrain_updates_for``). Needs brax and mujoco, not tyro.
+(``experiments/cacer_cpu.py`` reads them from here: the quickstart preset, 4 envs of
+20-step rollouts, replay ratio 4 with at most 8 replay updates, Adam 5e-4, initial std
+0.6), 5 seeds, 120k steps, halfcheetah. The paper gives no ACER pretraining length; as
+Figure 3 (``fig3.py``) the pretrained arm keeps the expert terms for the first 36% of its
+updates, the share of the authors' released ACER run (``pretrain_updates_for``). Needs brax
+and mujoco, not tyro.
 """
 
 from __future__ import annotations

@@ -19,25 +19,19 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
+from experiments.cacer_compare import SCALES
 from jaxpre.agents.cacer import make_cacer
-from jaxpre.agents.cacer_config import CONFIG_PRESETS, QUICKSTART_HYPER
 from jaxpre.drivers.cacer import train_cacer
 from jaxpre.plotting import plot_runs
 
 OUT = Path(sys.argv[1] if len(sys.argv) > 1 else "results/acer-continuous/cpu")
 STEPS = int(sys.argv[2]) if len(sys.argv) > 2 else 400_000
-# the quickstart preset, longer, with Wang et al.'s replay ratio 4 (8 replay updates at most)
-# and a narrower initial policy (std 0.6); a pilot with lr 3e-4, replay ratio 2 and std 1
-# had not moved the policy's mean after 40k steps
-CONFIG = dataclasses.replace(
-    CONFIG_PRESETS["quickstart"],
-    total_sim_steps=STEPS,
-    max_replay=8,
-    log_std_init=-0.5,
-    eval_envs=4,
-    eval_every_steps=10_000,
-)
-HYPER = QUICKSTART_HYPER.replace(policy_lr=5e-4, critic_lr=5e-4, replay_ratio=4.0)
+# the settings of cacer_compare's 'cpu' scale (the quickstart preset, longer, with Wang et
+# al.'s replay ratio 4, 8 replay updates at most, and a narrower initial policy, std 0.6; a
+# pilot with lr 3e-4, replay ratio 2 and std 1 had not moved the policy's mean after 40k
+# steps), one seed, no demonstrations
+CONFIG = dataclasses.replace(SCALES["cpu"].config, total_sim_steps=STEPS)
+HYPER = SCALES["cpu"].hyper
 SEED = 0
 
 

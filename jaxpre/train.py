@@ -352,6 +352,9 @@ def run_training(
     evaluation rows carry ``chunk`` = the number of chunks done (so a resumed run drops
     them and computes them again). ``evals``: a list to fill with the rows of ``evals.csv``.
 
+    ``checkpoint_every``: save the state to ``run_dir`` every that many chunks and after the
+    last one; 0 never saves it (a cut run then starts again from the beginning).
+
     ``max_wall_s``: stop after the first chunk that ends this many seconds after the start,
     treating it as the last one (evaluation and checkpoint); a later call with the same
     ``run_dir`` resumes from there.
@@ -363,6 +366,8 @@ def run_training(
     """
     if num_chunks < 1:
         raise ValueError(f"num_chunks must be >= 1, got {num_chunks}")
+    if checkpoint_every < 0:
+        raise ValueError(f"checkpoint_every must be >= 0 (0: never), got {checkpoint_every}")
     rows: list[dict] = []
     ev_rows: list[dict] = [] if evals is None else evals
     del ev_rows[:]
@@ -424,7 +429,7 @@ def run_training(
             if rd is not None:
                 _write_rows(rd / LOG, rows)
                 _write_rows(rd / EVALS, ev_rows)
-                if (c + 1) % checkpoint_every == 0 or last:
+                if checkpoint_every and ((c + 1) % checkpoint_every == 0 or last):
                     save_checkpoint(rd / CHECKPOINT, state, {"chunks_done": c + 1})
                     kept = c + 1
             if progress_fn is not None:

@@ -35,6 +35,20 @@ def test_max_wall_s_stops_checkpoints_and_resumes(tmp_path):
     assert len(rows3) == 3
 
 
+def test_checkpoint_every_zero_never_saves_and_negative_is_refused(tmp_path):
+    import pytest
+
+    _, rows = run_training(
+        state={"x": jnp.zeros(())}, chunk_fn=_chunk, num_chunks=3, run_dir=tmp_path,
+        progress=False, checkpoint_every=0,
+    )  # fmt: skip
+    assert len(rows) == 3 and (tmp_path / "log.csv").exists()
+    assert not (tmp_path / "checkpoint.npz").exists()
+    with pytest.raises(ValueError, match="checkpoint_every must be >= 0"):
+        run_training(state={"x": jnp.zeros(())}, chunk_fn=_chunk, num_chunks=1,
+                     progress=False, checkpoint_every=-1)  # fmt: skip
+
+
 def test_eval_every_zero_never_evaluates():
     calls = []
     run_training(

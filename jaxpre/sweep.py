@@ -1,7 +1,13 @@
-"""Hyperparameter x seed sweeps of DDPG as ONE vmapped training program.
+"""Hyperparameter x seed sweeps of DDPG (or of continuous ACER) as ONE vmapped training
+program.
 
     jaxpre sweep ddpg --env halfcheetah --seeds 8 --demos data/demos/halfcheetah.npz \\
         --grid lambda_q=0,0.5,1 lambda_pi=0,1 pretrain_updates=0,30000 --out runs/sweep
+
+Continuous ACER sweeps the same way from the library: ``run_sweep`` with a ``CACERConfig``
+and a ``CACERHyper`` builds its agent (``jaxpre.agents.cacer``) instead of DDPG's; below,
+read ``CACERHyper`` / ``CACERConfig`` for ``DDPGHyper`` / ``DDPGConfig`` (``Algo`` holds
+what differs). The DDPG methods' grid key ``method`` is DDPG's only.
 
 The Cartesian product of the grid axes and the seeds is flattened into one batch axis
 ``b = point * num_seeds + seed_index``. The whole batch trains in
@@ -63,7 +69,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -71,6 +77,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxpre.agents import cacer as _cacer
+from jaxpre.agents import cacer_config as _cacer_config
 from jaxpre.agents.ddpg import DDPG, FINITE_METRICS, demo_arrays, make_ddpg
 from jaxpre.agents.ddpg_config import HYPER_RULES, DDPGConfig, DDPGHyper
 from jaxpre.agents.ddpg_methods import (
@@ -101,6 +109,48 @@ from jaxpre.train import (
 
 SWEEPABLE = tuple(f.name for f in dataclasses.fields(DDPGHyper))
 STATIC = tuple(f.name for f in dataclasses.fields(DDPGConfig))
+
+
+@dataclass(frozen=True)
+class Algo:
+    """What a sweep needs to know of an agent with DDPG's protocol (``init``, ``chunk`` with
+    ``any_pretraining``, ``drain``, ``evaluate``, ``eval_start_key``, ``with_demos``): its
+    static config and traced hyperparameter classes and their range rules, how to build it,
+    the chunk metrics that must stay finite, the field of its state that holds the replay
+    (left out of ``freeze_diverged``, counted apart by ``estimate_memory``), the replay's
+    capacity in transitions and the setting that sizes it, and whether the DDPG methods'
+    grid key ``method`` applies."""
+
+    name: str
+    config: type
+    hyper: type
+    rules: Mapping
+    make: Callable
+    finite: tuple
+    replay_field: str
+    capacity: Callable
+    replay_setting: str
+    methods: bool
+
+
+ALGOS = (
+    Algo("ddpg", DDPGConfig, DDPGHyper, HYPER_RULES, make_ddpg, FINITE_METRICS, "buffer",
+         lambda c: c.buffer_size, "buffer_size", True),
+    Algo("acer-continuous", _cacer_config.CACERConfig, _cacer_config.CACERHyper,
+         _cacer_config.HYPER_RULES, _cacer.make_cacer, _cacer.FINITE_METRICS, "replay",
+         lambda c: c.replay_rollouts * c.num_envs * c.rollout_len, "replay_rollouts", False),
+)  # fmt: skip
+
+
+def algo_for(obj) -> Algo:
+    """The ``Algo`` of a config or hyperparameter object (or class): DDPG's or continuous
+    ACER's."""
+    for a in ALGOS:
+        if obj in (a.config, a.hyper) or isinstance(obj, (a.config, a.hyper)):
+            return a
+    raise TypeError(f"no sweepable agent takes {obj!r}")
+
+
 # columns of curves.csv after the grid keys, in this order; other metrics follow
 _FIRST_METRICS = ("sim_steps", "train_steps", "eval_return", "train_return")
 
@@ -111,16 +161,28 @@ def _key(k: str) -> str:
     return k.strip().replace("-", "_")
 
 
-def check_grid(grid: Mapping[str, Sequence[float]]) -> dict[str, list[float]]:
-    """Validate a grid and return it with normalised keys and float values.
+def check_grid(
+    grid: Mapping[str, Sequence[float]], hyper: type = DDPGHyper
+) -> dict[str, list[float]]:
+    """Validate a grid of ``hyper``'s fields (``DDPGHyper``, or ``CACERHyper`` for
+    continuous ACER) and return it with normalised keys and float values.
 
-    Raises ``ConfigError`` (a ``ValueError``) for a static ``DDPGConfig`` key (not
-    sweepable: it would recompile), an unknown key, an empty axis, or a value out of the
-    field's range (``jaxpre.agents.ddpg.HYPER_RULES``).
+    Raises ``ConfigError`` (a ``ValueError``) for a static config key (not sweepable: it
+    would recompile), an unknown key, an empty axis, or a value out of the field's range
+    (the agent's ``HYPER_RULES``).
     """
+    a = algo_for(hyper)
+    sweepable = tuple(f.name for f in dataclasses.fields(a.hyper))
+    static = tuple(f.name for f in dataclasses.fields(a.config))
+    hname, cname = a.hyper.__name__, a.config.__name__
     out: dict[str, list[float]] = {}
     for k, vals in grid.items():
         k2 = _key(k)
+        if k2 == METHOD and not a.methods:
+            raise ConfigError(
+                f"grid key {METHOD!r} names DDPG's methods; {a.name} has none. Sweepable "
+                f"(traced {hname}) keys: {', '.join(sweepable)}"
+            )
         if k2 == METHOD:
             if isinstance(vals, str | bytes) or not isinstance(vals, Sequence):
                 vals = [vals]
@@ -133,17 +195,18 @@ def check_grid(grid: Mapping[str, Sequence[float]]) -> dict[str, list[float]]:
                 raise ConfigError(f"grid axis 'method' repeats a method: {names}")
             out[k2] = names
             continue
-        if k2 in STATIC:
+        if k2 in static:
             raise ConfigError(
-                f"grid key {k2!r} is a static DDPGConfig field: it sets a shape or a loop "
+                f"grid key {k2!r} is a static {cname} field: it sets a shape or a loop "
                 f"length, so each value would recompile the training program; it is not "
                 f"sweepable. Run one sweep per value with --set {k2}=VALUE. Sweepable "
-                f"(traced DDPGHyper) keys: {', '.join(SWEEPABLE)}"
+                f"(traced {hname}) keys: {', '.join(sweepable)}"
             )
-        if k2 not in SWEEPABLE:
+        if k2 not in sweepable:
+            methods = f", and {METHOD!r} ({', '.join(METHODS)})" if a.methods else ""
             raise ConfigError(
-                f"unknown grid key {k2!r}; sweepable (traced DDPGHyper) keys: "
-                f"{', '.join(SWEEPABLE)}, and {METHOD!r} ({', '.join(METHODS)})"
+                f"unknown grid key {k2!r}; sweepable (traced {hname}) keys: "
+                f"{', '.join(sweepable)}{methods}"
             )
         if k2 in out:
             raise ConfigError(f"grid key {k2!r} given twice")
@@ -155,7 +218,7 @@ def check_grid(grid: Mapping[str, Sequence[float]]) -> dict[str, list[float]]:
             raise ConfigError(f"grid axis {k2!r}: values must be numbers, got {vals!r}") from None
         if not vals:
             raise ConfigError(f"grid axis {k2!r} has no values")
-        check_ranges("grid axis ", {k2: np.asarray(vals)}, HYPER_RULES)
+        check_ranges("grid axis ", {k2: np.asarray(vals)}, a.rules)
         out[k2] = vals
     return out
 
@@ -163,6 +226,7 @@ def check_grid(grid: Mapping[str, Sequence[float]]) -> dict[str, list[float]]:
 def expand_grid(
     grid: Mapping[str, Sequence[float]] | Sequence[Mapping[str, float]] | None,
     base: DDPGHyper | None = None,
+    hyper: type | None = None,
 ) -> tuple[dict[str, list[float]], list[dict[str, float]]]:
     """``(axes, points)`` of a sweep.
 
@@ -177,16 +241,20 @@ def expand_grid(
     is a label: each point gets its method's ``DDPGHyper`` values under its explicit ones
     (explicit wins), and keeps ``method`` as its first key (``custom`` for a point without
     one among points with one). ``axes`` then lists the given keys only.
+
+    ``hyper``: the hyperparameter class whose fields the grid sweeps (default: ``base``'s
+    class, else ``DDPGHyper``).
     """
+    hyper = hyper or (type(base) if base is not None else DDPGHyper)
     if grid is None or isinstance(grid, Mapping):
-        axes = check_grid(grid or {})
+        axes = check_grid(grid or {}, hyper)
         if METHOD not in axes:
             return axes, grid_points(axes)
         # named methods: the product as explicit points, each method's values filled in
-        return axes, expand_grid(grid_points(axes), base)[1]
+        return axes, expand_grid(grid_points(axes), base, hyper)[1]
     if isinstance(grid, str | bytes) or not isinstance(grid, Sequence) or not grid:
         raise ValueError("a sweep's points must be a non-empty list of {key: value} mappings")
-    checked = [check_grid(dict(pt)) for pt in grid]
+    checked = [check_grid(dict(pt), hyper) for pt in grid]
     keys = list(dict.fromkeys(k for pt in checked for k in pt))
     points = []
     for i, pt in enumerate(checked):
@@ -226,7 +294,7 @@ def _with_method(pt: Mapping) -> dict:
     return {METHOD: name, **method_values(name), **pt}
 
 
-def parse_grid(items: Sequence[str]) -> dict[str, list[float]]:
+def parse_grid(items: Sequence[str], hyper: type = DDPGHyper) -> dict[str, list[float]]:
     """``["lambda_q=0,0.5,1", "lambda_pi=0,1"]`` -> ``{"lambda_q": [0, .5, 1], ...}``."""
     grid: dict[str, list[float]] = {}
     for item in items:
@@ -245,10 +313,10 @@ def parse_grid(items: Sequence[str]) -> dict[str, list[float]]:
         if _key(k) in grid:
             raise ConfigError(f"grid key {_key(k)!r} given twice")
         grid[_key(k)] = vals
-    return check_grid(grid)
+    return check_grid(grid, hyper)
 
 
-def load_grid_file(path: str | os.PathLike) -> dict[str, list[float]]:
+def load_grid_file(path: str | os.PathLike, hyper: type = DDPGHyper) -> dict[str, list[float]]:
     """A grid from a JSON or TOML file: ``{"lambda_q": [0, 1], ...}`` or the same under a
     ``grid`` table (TOML: ``[grid]`` then ``lambda_q = [0, 1]``)."""
     p = Path(path)
@@ -268,7 +336,7 @@ def load_grid_file(path: str | os.PathLike) -> dict[str, list[float]]:
         obj = obj["grid"]
     if not isinstance(obj, dict):
         raise ConfigError(f"{path}: a grid file holds a mapping KEY -> list of values")
-    return check_grid(obj)
+    return check_grid(obj, hyper)
 
 
 def grid_points(grid: Mapping[str, Sequence[float]]) -> list[dict[str, float]]:
@@ -278,13 +346,15 @@ def grid_points(grid: Mapping[str, Sequence[float]]) -> list[dict[str, float]]:
 
 
 def batch_hyper(base: DDPGHyper, values: Sequence[Mapping[str, float]]) -> DDPGHyper:
-    """A ``DDPGHyper`` whose leaves are float32 arrays ``[len(values)]``: ``base`` updated
-    by each mapping of ``values``. A value out of its range is a ``ConfigError``."""
-    cols = {}
-    for f in SWEEPABLE:  # other keys (the method's name) are labels
-        cols[f] = np.asarray([float(v.get(f, getattr(base, f))) for v in values], np.float32)
-    DDPGHyper(**cols).validate()
-    return DDPGHyper(**{k: jnp.asarray(v) for k, v in cols.items()})
+    """A hyperparameter object of ``base``'s class (``DDPGHyper``, ``CACERHyper``) whose
+    leaves are float32 arrays ``[len(values)]``: ``base`` updated by each mapping of
+    ``values``. A value out of its range is a ``ConfigError``."""
+    cls, cols = type(base), {}
+    for f in dataclasses.fields(cls):  # other keys (the method's name) are labels
+        vals = [float(v.get(f.name, getattr(base, f.name))) for v in values]
+        cols[f.name] = np.asarray(vals, np.float32)
+    cls(**cols).validate()
+    return cls(**{k: jnp.asarray(v) for k, v in cols.items()})
 
 
 # ---------------------------------------------------------------------------- program
@@ -338,13 +408,16 @@ def make_program(
 ) -> SweepProgram:
     """Build (not yet compile) the vmapped init/chunk/evaluate for ``batch`` runs.
 
-    ``batch`` is rounded up to a multiple of the number of ``devices`` (default: all
-    visible devices). With several devices the batch axis is sharded over them.
+    ``config``: a ``DDPGConfig``, or a ``CACERConfig`` for continuous ACER (``agent``, if
+    given, must be built from it). ``batch`` is rounded up to a multiple of the number of
+    ``devices`` (default: all visible devices). With several devices the batch axis is
+    sharded over them.
     """
+    algo = algo_for(config)
     devices = tuple(jax.devices() if devices is None else devices)
     n_dev = len(devices)
     batch = -(-max(int(batch), 1) // n_dev) * n_dev
-    agent = agent if agent is not None else make_ddpg(config, demos)
+    agent = agent if agent is not None else algo.make(config, demos)
 
     def init(keys, hyper):
         return jax.vmap(agent.init)(keys, hyper)
@@ -354,7 +427,8 @@ def make_program(
         return jax.vmap(agent.chunk, in_axes=(0, 0, None, None))(state, hyper, arrays, gate)
 
     def masked_chunk(state, hyper, arrays, frozen):
-        return freeze_diverged(state, *chunk(state, hyper, arrays, frozen), frozen)
+        new, metrics = chunk(state, hyper, arrays, frozen)
+        return freeze_diverged(state, new, metrics, frozen, algo.finite, algo.replay_field)
 
     def evaluate(actor, keys):
         return jax.vmap(agent.evaluate)(actor, keys)
@@ -413,24 +487,33 @@ def make_program(
     )
 
 
-def run_finite(metrics: dict) -> jax.Array:
-    """``[B]`` bool: the runs whose chunk metrics of ``FINITE_METRICS`` are all finite (a
-    ``*_finite`` flag: 1), the rule of ``jaxpre.train.nonfinite_metrics``."""
+def run_finite(metrics: dict, keys: Sequence[str] = FINITE_METRICS) -> jax.Array:
+    """``[B]`` bool: the runs whose chunk metrics of ``keys`` (the agent's
+    ``FINITE_METRICS``) are all finite (a ``*_finite`` flag: 1), the rule of
+    ``jaxpre.train.nonfinite_metrics``."""
     ok = []
-    for k in FINITE_METRICS:
+    for k in keys:
         if k in metrics:
             v = metrics[k].reshape(metrics[k].shape[0], -1)
             ok.append(jnp.all(v == 1.0 if k.endswith("_finite") else jnp.isfinite(v), axis=1))
     return jnp.all(jnp.stack(ok), axis=0)
 
 
-def freeze_diverged(old, new, metrics: dict, frozen: jax.Array):
+def freeze_diverged(
+    old,
+    new,
+    metrics: dict,
+    frozen: jax.Array,
+    keys: Sequence[str] = FINITE_METRICS,
+    replay_field: str = "buffer",
+):
     """The batched state after a chunk with the diverged runs frozen: a run that was
-    ``frozen`` [B] or whose chunk metrics are not finite (``run_finite``) keeps ``old``, its
-    state before the chunk (its last good one), the others take ``new`` bit for bit. The
-    replay buffer is left out (it would double the largest array; a frozen run's buffer is
-    never read for an output). ``metrics["run_finite"]`` gets the flags [B] (1.0, 0.0)."""
-    ok = run_finite(metrics)
+    ``frozen`` [B] or whose chunk metrics of ``keys`` are not finite (``run_finite``) keeps
+    ``old``, its state before the chunk (its last good one), the others take ``new`` bit for
+    bit. The replay (the state's field ``replay_field``) is left out (it would double the
+    largest array; a frozen run's replay is never read for an output).
+    ``metrics["run_finite"]`` gets the flags [B] (1.0, 0.0)."""
+    ok = run_finite(metrics, keys)
     keep = frozen | ~ok
 
     def pick(a, b):
@@ -439,7 +522,7 @@ def freeze_diverged(old, new, metrics: dict, frozen: jax.Array):
     kept = {
         f.name: jax.tree.map(pick, getattr(old, f.name), getattr(new, f.name))
         for f in dataclasses.fields(new)
-        if f.name != "buffer"
+        if f.name != replay_field
     }
     return new.replace(**kept), {**metrics, "run_finite": ok.astype(jnp.float32)}
 
@@ -466,12 +549,14 @@ def estimate_memory(program: SweepProgram, base_hyper: DDPGHyper, arrays=None) -
     once (the state is donated and the buffer updated in place); the demonstrations once per
     device. ``required_bytes`` sums these for the whole piece.
     """
-    b = program.batch
+    b, algo = program.batch, algo_for(program.agent.config)
     keys = jax.ShapeDtypeStruct((b, 2), jnp.uint32)
     hyper = jax.tree.map(lambda _: jax.ShapeDtypeStruct((b,), jnp.float32), base_hyper.as_arrays())
     shapes = jax.eval_shape(jax.vmap(program.agent.init), keys, hyper)
     state_bytes = _nbytes(shapes)
-    replay_bytes = _nbytes(shapes.buffer.data)
+    replay = getattr(shapes, algo.replay_field)
+    replay_bytes = _nbytes(getattr(replay, "data", replay))
+    capacity = algo.capacity(program.agent.config)
     other = state_bytes - replay_bytes
     demo_b = _nbytes(arrays) if arrays is not None else 0
     n_dev = len(program.devices)
@@ -481,7 +566,8 @@ def estimate_memory(program: SweepProgram, base_hyper: DDPGHyper, arrays=None) -
         "devices": n_dev,
         "state_bytes": state_bytes,
         "replay_bytes": replay_bytes,
-        "replay_bytes_per_transition": replay_bytes // max(b * program.agent.config.buffer_size, 1),
+        "replay_bytes_per_transition": replay_bytes // max(b * capacity, 1),
+        "replay_setting": algo.replay_setting,
         "other_state_bytes": other,
         "demo_bytes": demo_b,
         "required_bytes": required,
@@ -539,11 +625,11 @@ def check_memory(est: dict, devices, memory_gb: float | None = None, fraction: f
         per_run = est["required_bytes_per_run"] / (n_dev if per_device else 1)
         fit = int(max(cap - est["demo_bytes"], 0) // max(per_run, 1))
         fit = fit // n_dev * n_dev if per_device else fit
-        gib = 2**30
+        gib, setting = 2**30, est.get("replay_setting", "buffer_size")
         raise SweepMemoryError(
             f"the sweep won't fit: {est['batch']} runs at once need about "
             f"{need / gib:.3f} GiB{' per device' if per_device else ''} "
-            f"(replay {est['replay_bytes'] / gib:.3f} GiB = buffer_size x "
+            f"(replay {est['replay_bytes'] / gib:.3f} GiB = {setting} x "
             f"{est['replay_bytes_per_transition']} bytes/transition x {est['batch']} runs; "
             f"other state {est['other_state_bytes'] / gib:.3f} GiB, counted twice; "
             f"demonstrations {est['demo_bytes'] / gib:.3f} GiB), but only "
@@ -553,7 +639,7 @@ def check_memory(est: dict, devices, memory_gb: float | None = None, fraction: f
                 if fit >= max(1, n_dev if per_device else 1)
                 else "Not even one run fits: "
             )
-            + "or a smaller replay buffer (--set buffer_size=N), or more devices."
+            + f"or a smaller replay buffer (--set {setting}=N), or more devices."
         )
     return avail
 
@@ -954,11 +1040,18 @@ def run_sweep(
     checkpoint, refusing one written with other settings; a finished sweep deletes it.
     ``progress_fn(piece, chunk, metrics)`` is called after each chunk's outputs are written.
     """
+    algo = algo_for(config)
+    if not isinstance(base_hyper, algo.hyper):
+        raise ConfigError(
+            f"a {type(config).__name__} sweeps {algo.hyper.__name__} values, got a "
+            f"{type(base_hyper).__name__}"
+        )
     grid, points = expand_grid(grid, base_hyper)
-    # the static flags the points' methods need (demonstration transitions, segments
-    # after pretraining), then the checks across fields (demonstrations, rewards)
-    config = with_method_flags(config, points)
-    check_method_needs(config, points, demos)
+    if algo.methods:
+        # the static flags the points' methods need (demonstration transitions, segments
+        # after pretraining), then the checks across fields (demonstrations, rewards)
+        config = with_method_flags(config, points)
+        check_method_needs(config, points, demos)
     seed_list = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
     if not seed_list:
         raise ConfigError("a sweep needs at least one seed")
@@ -1009,7 +1102,7 @@ def run_sweep(
 
     out = Path(out_dir) if out_dir is not None else None
     settings = dict(
-        algo="ddpg-sweep",
+        algo=f"{algo.name}-sweep",
         config=config,
         hyper=base_hyper,
         grid=grid,
@@ -1137,8 +1230,8 @@ def run_sweep(
                 m = {k: np.asarray(v) for k, v in jax.device_get(metrics).items()}
                 keep = (m.pop("run_finite") == 1.0) & ~frozen
                 for b in np.nonzero(~keep & ~frozen)[0]:
-                    row = {k: m[k][b] for k in FINITE_METRICS if k in m}
-                    report_diverged(sl.start + b, c, nonfinite_metrics(row, FINITE_METRICS))
+                    row = {k: m[k][b] for k in algo.finite if k in m}
+                    report_diverged(sl.start + b, c, nonfinite_metrics(row, algo.finite))
                 folded = {k.removeprefix("folded_"): m.pop(k) for k in list(m) if "folded_" in k}
                 if folded:
                     folded["valid"] = np.asarray(folded["valid"]) & keep[:, None]

@@ -227,14 +227,18 @@ class CACER:
         )  # fmt: skip
         return e.loss, (e.hinge, e.x)
 
-    def update(self, state: CACERState, batch: Rollout, hyper: CACERHyper, demo_arrays):
-        """One update on ``batch``; the expert term while pretraining (``lax.cond``)."""
+    def update(
+        self, state: CACERState, batch: Rollout, hyper: CACERHyper, demo_arrays, expert=True
+    ):
+        """One update on ``batch``; the expert term while pretraining (``lax.cond``). With
+        ``expert=False`` (static) no expert term is traced: ``chunk`` passes it when no run
+        of the batch is pretraining."""
         key, k_loss, k_demo, k_eps = jax.random.split(state.key, 4)
         params = (state.actor, state.critic)
         (_, aux), g = jax.value_and_grad(self.loss, has_aux=True)(
             params, state.avg_actor, batch, k_loss, hyper
         )
-        if self.with_demos:
+        if self.with_demos and expert:
             pretraining = state.train_steps < hyper.pretrain_updates
 
             def with_expert(p):
@@ -322,14 +326,14 @@ class CACER:
         )
         return state, (step, stats)
 
-    def iteration(self, state: CACERState, hyper: CACERHyper, demo_arrays):
+    def iteration(self, state: CACERState, hyper: CACERHyper, demo_arrays, expert=True):
         cfg = self.config
         state, (steps, stats) = jax.lax.scan(self.env_step, state, None, length=cfg.rollout_len)
         rollout = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), steps)  # [E, T, ...]
         slot = state.replay_count % cfg.replay_rollouts
         replay = jax.tree.map(lambda r, x: r.at[slot].set(x), state.replay, rollout)
         state = state.replace(replay=replay, replay_count=state.replay_count + 1)
-        state, aux = self.update(state, rollout, hyper, demo_arrays)
+        state, aux = self.update(state, rollout, hyper, demo_arrays, expert)
         key, k_n = jax.random.split(state.key)
         n_replay = jnp.minimum(jax.random.poisson(k_n, hyper.replay_ratio), cfg.max_replay)
         filled = jnp.minimum(state.replay_count, cfg.replay_rollouts)
@@ -340,7 +344,7 @@ class CACER:
                 idx_s = jax.random.randint(k_s, (cfg.batch_size,), 0, filled)
                 idx_e = jax.random.randint(k_e, (cfg.batch_size,), 0, cfg.num_envs)
                 batch = jax.tree.map(lambda r: r[idx_s, idx_e], s.replay)
-                return self.update(s.replace(key=k), batch, hyper, demo_arrays)[0]
+                return self.update(s.replace(key=k), batch, hyper, demo_arrays, expert)[0]
 
             return jax.lax.cond(i < n_replay, go, lambda s: s, s)
 
@@ -349,15 +353,30 @@ class CACER:
         stats = {k: jnp.sum(v, 0) if k != "eval" else v for k, v in stats.items()}
         return state, (stats, aux)
 
-    def chunk(self, state: CACERState, hyper: CACERHyper, demo_arrays=None):
-        """``iterations_per_chunk`` iterations in one scan. Pure; jit and vmap it."""
+    def pretraining(self, state: CACERState, hyper: CACERHyper) -> jax.Array:
+        """Whether the run is still pretraining at the start of a chunk (``DDPG.pretraining``)."""
+        return state.train_steps < hyper.pretrain_updates
+
+    def chunk(self, state: CACERState, hyper: CACERHyper, demo_arrays=None, any_pretraining=None):
+        """``iterations_per_chunk`` iterations in one scan. Pure; jit and vmap it.
+
+        ``any_pretraining`` as in ``DDPG.chunk``: a bool (unbatched under ``vmap``, e.g.
+        ``jaxpre.sweep.any_pretraining`` of the batch) that chooses, for the whole chunk,
+        between the updates with the expert term (its per-run ``lax.cond``, a select under
+        ``vmap``) and plain ones; None: the updates with the expert term always."""
         self.trace_count.append(1)
         if self.with_demos and demo_arrays is None:
             raise ValueError("this CACER was built with demonstrations: pass demo_arrays")
-        body = lambda s, _: self.iteration(s, hyper, demo_arrays)
-        state, (stats, aux) = jax.lax.scan(
-            body, state, None, length=self.config.iterations_per_chunk
-        )
+
+        def scan(expert):
+            body = lambda s, _: self.iteration(s, hyper, demo_arrays, expert)  # noqa: E731
+            return jax.lax.scan(body, state, None, length=self.config.iterations_per_chunk)
+
+        if not self.with_demos or any_pretraining is None:
+            state, (stats, aux) = scan(self.with_demos)
+        else:
+            gate = jnp.asarray(any_pretraining, bool)
+            state, (stats, aux) = jax.lax.cond(gate, lambda: scan(True), lambda: scan(False))
         ev = stats.pop("eval", None)  # [iterations, rollout_len, S]: one record per env step
         if ev is not None:
             ev = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), ev)

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxpre.agents.ddpg_config import DDPGConfig
 from jaxpre.envs.physics import DEFAULT_PHYSICS, PHYSICS
 from jaxpre.errors import (
     COUNT,
@@ -149,6 +150,9 @@ class CACERConfig:
         return self.eval_slots + -(
             -self.env_steps_per_chunk * self.num_envs // self.eval_every_steps
         )
+
+    # the snapshots' simulation steps: DDPG's, whose sim_steps also grow by num_envs a step
+    eval_snapshot_steps = DDPGConfig.eval_snapshot_steps
 
 
 @struct.dataclass

@@ -1,0 +1,127 @@
+"""Sweeps of continuous ACER (``jaxpre.sweep.run_sweep`` with a ``CACERConfig``): one vmapped
+program equals the separate ``train_cacer`` runs, across the chunk where pretraining ends
+and the chunks after it (where the batch's gate leaves the expert term out); its grid
+checks and memory estimate are continuous ACER's. On the physics-free 'toy' env, as
+test_cacer."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from jaxpre import sweep
+from jaxpre.agents.cacer_config import CACERHyper
+from jaxpre.agents.ddpg_config import DDPGHyper
+from jaxpre.drivers.cacer import train_cacer
+from jaxpre.errors import ConfigError
+from tests.test_cacer import HYPER, TINY
+from tests.tiny import synthetic_demos
+
+CFG = dataclasses.replace(TINY, total_sim_steps=160)  # 4 chunks of 40 steps
+GRID = {"pretrain_updates": [0.0, 8.0]}  # the baseline; pretraining ends in chunk 1 or 2
+SEEDS = 2
+KEYS = ("critic_loss", "policy_loss", "kl", "q", "v", "expert_x", "pretraining")
+
+
+@pytest.fixture(scope="module")
+def demos():
+    return synthetic_demos()
+
+
+@pytest.fixture(scope="module")
+def swept(demos, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep-cacer")
+    res = sweep.run_sweep(
+        CFG, HYPER, GRID, SEEDS, demos=demos, out_dir=out, progress=False, keep_actors=True
+    )
+    return res, out
+
+
+@pytest.fixture(scope="module")
+def separate(demos, tmp_path_factory):
+    """The 4 runs one by one; point 0 (no pretraining) WITHOUT demonstrations."""
+    root = tmp_path_factory.mktemp("separate-cacer")
+    runs = {}
+    for p, pu in enumerate(GRID["pretrain_updates"]):
+        for s in range(SEEDS):
+            evals: list = []
+            _, rows = train_cacer(
+                CFG, HYPER.replace(pretrain_updates=pu), seed=s,
+                demos=demos if p else None, run_dir=root / f"{p}-{s}", progress=False,
+                evals=evals,
+            )  # fmt: skip
+            runs[p, s] = rows, evals
+    return runs
+
+
+def test_vmapped_cacer_sweep_equals_separate_runs(swept, separate):
+    res, _ = swept
+    assert res.batch == 4 and res.curves["critic_loss"].shape == (2, SEEDS, CFG.num_chunks)
+    for (p, s), (rows, evals) in separate.items():
+        msg = f"point {p} seed {s}: "
+        for k in ("sim_steps", "train_steps"):
+            np.testing.assert_array_equal(
+                res.curves[k][p, s], [r[k] for r in rows], err_msg=msg + k
+            )
+        for k in KEYS:
+            np.testing.assert_allclose(
+                res.curves[k][p, s], [r[k] for r in rows], rtol=2e-4, atol=2e-4, err_msg=msg + k
+            )
+        np.testing.assert_array_equal(
+            res.evals["sim_steps"][p, s], [e["sim_steps"] for e in evals], err_msg=msg
+        )
+        np.testing.assert_allclose(
+            res.evals["eval_return"][p, s], [e["eval_return"] for e in evals],
+            rtol=1e-3, atol=1e-3, err_msg=msg,
+        )  # fmt: skip
+    pre = res.curves["pretraining"]
+    assert (pre[0] == 0).all()  # the baseline never pretrains
+    # point 1 pretrains first, then no run does: the last chunks ran under the closed gate
+    assert (pre[1, :, 0] == 1).all() and (pre[1, :, -1] == 0).all()
+    # the runs really differ (seeds and grid values reach the batch members)
+    cl = res.curves["critic_loss"]
+    assert not np.allclose(cl[0, 0], cl[0, 1]) and not np.allclose(cl[0, 0], cl[1, 0])
+
+
+def test_cacer_sweep_outputs_name_the_agent(swept):
+    import json
+
+    res, out = swept
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["algo"] == "acer-continuous-sweep" and manifest["complete"]
+    assert (out / "evals.csv").exists() and (out / "summary.csv").exists()
+    assert res.memory["replay_setting"] == "replay_rollouts"
+    # replay: (2 obs + 3 action-sized fields + reward, terminated, truncated) float32 per step
+    o, a = 17, 6
+    per_step = (2 * o + 3 * a + 3) * 4
+    assert res.memory["replay_bytes_per_transition"] == per_step
+    capacity = CFG.replay_rollouts * CFG.num_envs * CFG.rollout_len
+    assert res.memory["replay_bytes"] == res.batch * capacity * per_step
+
+
+@pytest.mark.parametrize(
+    "grid, msg",
+    [
+        ({"rollout_len": [5, 10]}, "static CACERConfig field"),
+        ({"method": ["none"]}, "names DDPG's methods"),
+        ({"tau": [0.01]}, "unknown grid key 'tau'; sweepable \\(traced CACERHyper\\)"),
+        ({"delta": [0.0]}, "delta"),
+    ],
+)
+def test_cacer_grid_checks(grid, msg):
+    with pytest.raises(ConfigError, match=msg):
+        sweep.check_grid(grid, CACERHyper)
+
+
+def test_cacer_grid_keys_and_hyper_class():
+    assert sweep.check_grid({"c": [1, 5], "avg_decay": [0.99]}, CACERHyper) == {
+        "c": [1.0, 5.0],
+        "avg_decay": [0.99],
+    }
+    h = sweep.batch_hyper(HYPER, [{"c": 1.0}, {"c": 5.0}])
+    assert isinstance(h, CACERHyper) and np.asarray(h.c).tolist() == [1.0, 5.0]
+    assert np.asarray(h.delta).tolist() == [HYPER.delta] * 2
+    with pytest.raises(ConfigError, match="sweeps CACERHyper values, got a DDPGHyper"):
+        sweep.run_sweep(CFG, DDPGHyper(), None, 1, progress=False)

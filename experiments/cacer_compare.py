@@ -3,16 +3,22 @@ statistics (``jaxpre.stats.compare``).
 
     python experiments/cacer_compare.py run [--scale gpu|cpu] [--envs halfcheetah,hopper]
         [--seeds N] [--arms baseline,pretrained] [--total-sim-steps N] [--out DIR]
+        [--checkpoint-every N] [--no-progress]
     python experiments/cacer_compare.py summary [--scale ...] [--envs ...] [--out DIR]
 
-``run``: for each task, seed and arm one run in OUT/ENV/ARM-sSEED/ (log.csv, evals.csv,
-manifest.json; a run cut short resumes from its checkpoint, a finished one is skipped; the
-checkpoint, with its replay, is deleted when the run ends). The pretrained arm learns from
-data/demos/ENV.npz. ``--arms`` lets the two arms run as two processes. ``summary`` (also
-the end of ``run``): OUT/ENV/summary.json (final return and AUC of the folded evaluations,
-means with 95% bootstrap CIs over seeds, the difference, the efficiency factor) and
-OUT/ENV/returns.png (mean and 95% band per arm, pretraining's mean end), from the finished
-runs on disk.
+``run``: per task one vmapped sweep (``jaxpre.sweep.run_sweep``, one compiled program) of
+the arms x seeds in OUT/ENV/: ``curves.csv`` (per run and chunk: the losses, the training
+episodes' return), ``evals.csv`` (the folded evaluations of the policy's mean),
+``summary.csv``, ``manifest.json``, written after every chunk, and ``cacer.json`` (the arms'
+grid points). A cut sweep resumes from its checkpoint (every ``--checkpoint-every`` chunks;
+deleted when it ends), a finished one is skipped. The pretrained arm learns from
+data/demos/ENV.npz. ``summary`` (also the end of ``run``): OUT/ENV/summary.json (final
+return and AUC, means with 95% bootstrap CIs over seeds, the difference, the efficiency
+factor; of the evaluations, and under ``train_return`` of the training episodes) and
+OUT/ENV/returns.png (mean and 95% band per arm, both measures, pretraining's mean end),
+from the files on disk. Both measures, because the policy's mean and its samples can
+disagree: the mean can stand still in most episodes where the samples run (see
+results/README.md).
 
 Scales (``SCALES``): ``gpu`` the 'gpu' preset (128 envs, 50-step rollouts), 4 seeds, 1M
 simulation steps, halfcheetah and hopper; ``cpu`` the settings of the committed CPU run
@@ -27,6 +33,7 @@ and mujoco, not tyro.
 from __future__ import annotations
 
 import argparse
+import csv
 import dataclasses
 import json
 import math
@@ -37,7 +44,7 @@ import numpy as np
 
 from jaxpre import report, stats
 from jaxpre.agents.cacer_config import CONFIG_PRESETS, QUICKSTART_HYPER, CACERConfig, CACERHyper
-from jaxpre.plotting import eval_curve, pretrain_end, read_evals, read_log
+from jaxpre.plotting import sweep_curves
 
 ARMS = ("baseline", "pretrained")
 PRETRAIN_SHARE = 0.36  # of the run's updates (fig3.py: 4M of the authors' 11M agent steps)
@@ -96,96 +103,151 @@ def arm_hyper(scale: Scale, config: CACERConfig, arm: str) -> CACERHyper:
     return scale.hyper.replace(pretrain_updates=pre)
 
 
-def run(scale: Scale, config: CACERConfig, envs, seeds: int, arms, out: Path) -> None:
+def arm_points(scale: Scale, config: CACERConfig, arms) -> list[dict]:
+    """The sweep's grid points, one per arm, in ``arms`` order: the arms differ in
+    ``pretrain_updates`` alone."""
+    return [{"pretrain_updates": arm_hyper(scale, config, arm).pretrain_updates} for arm in arms]
+
+
+def run(scale: Scale, config: CACERConfig, envs, seeds: int, arms, out: Path,
+        progress: bool = True, checkpoint_every: int = 25,
+        demo_file: str = "data/demos/{env}.npz") -> None:  # fmt: skip
+    """Per task one vmapped sweep of (arms x seeds) in OUT/ENV/ (``jaxpre.sweep.run_sweep``:
+    its CSVs after every chunk, a checkpoint every ``checkpoint_every`` chunks; a rerun
+    resumes a cut sweep, and skips a finished one) and ``cacer.json``, the arms' points.
+    The pretrained arm learns from ``demo_file`` (``{env}``: the task)."""
     from jaxpre.demos import format as demo_format
-    from jaxpre.drivers.cacer import train_cacer
     from jaxpre.envs.brax import make_env
-    from jaxpre.train import CHECKPOINT
+    from jaxpre.sweep import run_sweep
 
     for env_name in envs:
         cfg = dataclasses.replace(config, env=env_name)
+        d = out / env_name
+        points = arm_points(scale, cfg, arms)
+        info = {"arms": [{"name": a, "point": i, **pt}
+                         for i, (a, pt) in enumerate(zip(arms, points, strict=True))]}  # fmt: skip
+        if _finished(d, info, cfg, seeds):
+            print(f"{env_name}: done already ({d})")
+            continue
         demos = None
         if "pretrained" in arms:
             env = make_env(env_name, backend=cfg.backend, physics=cfg.physics)
             demos = demo_format.load(
-                f"data/demos/{env_name}.npz", env=env, segment_length=cfg.demo_segment_length
+                demo_file.format(env=env_name), env=env, segment_length=cfg.demo_segment_length
             )
-        for seed in range(seeds):
-            for arm in arms:
-                run_dir = out / env_name / f"{arm}-s{seed}"
-                if (run_dir / "done.json").exists():
-                    continue
-                hyper = arm_hyper(scale, cfg, arm)
-                t0 = time.time()
-                train_cacer(cfg, hyper, seed=seed, demos=demos if arm == "pretrained" else None,
-                            run_dir=run_dir, progress=False)  # fmt: skip
-                wall = time.time() - t0
-                (run_dir / CHECKPOINT).unlink(missing_ok=True)
-                done = {"wall_s": wall, "pretrain_updates": hyper.pretrain_updates}
-                (run_dir / "done.json").write_text(json.dumps(done, indent=1) + "\n")
-                _, y, _ = eval_curve(read_evals(run_dir))
-                print(f"{env_name} {arm} s{seed}: last evaluation {y[-1]:.1f}, {wall:.0f} s",
-                      flush=True)  # fmt: skip
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "cacer.json").write_text(json.dumps(info, indent=1) + "\n")
+        t0 = time.time()
+        res = run_sweep(
+            cfg, scale.hyper, points, seeds, demos=demos, out_dir=d, progress=progress,
+            resume=True, checkpoint_every=checkpoint_every,
+        )  # fmt: skip
+        for a in info["arms"]:
+            last = res.evals["eval_return"][a["point"], :, -1]
+            print(f"{env_name} {a['name']}: last evaluations {np.round(last, 1).tolist()}, "
+                  f"{time.time() - t0:.0f} s for the sweep", flush=True)  # fmt: skip
 
 
-def load_arm(task_dir: Path, arm: str) -> tuple[np.ndarray, np.ndarray] | None:
-    """Steps and [seeds, evaluations] returns of an arm's finished runs, on the steps
-    every run evaluated."""
-    runs = []
-    for d in sorted(task_dir.glob(f"{arm}-s*"), key=lambda p: int(p.name.split("-s")[-1])):
-        if (d / "done.json").exists():
-            x, y, _ = eval_curve(read_evals(d))
-            runs.append(dict(zip(x.tolist(), y.tolist(), strict=True)))
-    if not runs:
+def _finished(d: Path, info: dict, cfg: CACERConfig, seeds: int) -> bool:
+    """Whether OUT/ENV holds a finished sweep of these arms, seeds and settings."""
+    from jaxpre.train import to_jsonable
+
+    if not (d / "cacer.json").exists() or not (d / "manifest.json").exists():
+        return False
+    m = json.loads((d / "manifest.json").read_text())
+    return (
+        json.loads((d / "cacer.json").read_text()) == info
+        and m.get("complete") is True
+        and m.get("seeds") == list(range(seeds))
+        and m.get("config") == json.loads(json.dumps(to_jsonable(cfg)))
+    )
+
+
+def load_arms(task_dir: Path, column: str = "eval_return") -> dict | None:
+    """``{"steps", "curves": {arm: [seeds, steps]}, "arms"}`` of a task's sweep folder, on
+    the steps where every run of every arm has a value; None before it has any.
+    ``eval_return``: the folded evaluations (the policy's mean); ``train_return``: the
+    training episodes (the policy's samples), per chunk."""
+    if not (task_dir / "cacer.json").exists() or not (task_dir / "curves.csv").exists():
         return None
-    steps = sorted(set.intersection(*(set(r) for r in runs)))
-    return np.array(steps), np.array([[r[s] for s in steps] for r in runs])
+    arms = json.loads((task_dir / "cacer.json").read_text())["arms"]
+    steps, curves, _ = sweep_curves(task_dir, column)
+    by_name = {a["name"]: curves[a["point"]] for a in arms if a["point"] in curves}
+    if steps.size == 0 or len(by_name) < len(ARMS):
+        return None
+    ok = np.all([np.isfinite(c).all(axis=0) for c in by_name.values()], axis=0)
+    return {"steps": steps[ok], "curves": {k: v[:, ok] for k, v in by_name.items()}, "arms": arms}
+
+
+def pretrain_ends(task_dir: Path, point: int) -> list[float]:
+    """Per seed of ``point``: the simulation step that ends the first chunk whose
+    ``pretraining`` flag (its mean over the chunk's updates) is below 1, as
+    ``jaxpre.plotting.pretrain_end`` reads a run's log."""
+    ends: dict[str, float] = {}
+    with open(task_dir / "curves.csv", newline="") as f:
+        for r in csv.DictReader(f):
+            if int(r["point"]) == point and r["seed"] not in ends and float(r["pretraining"]) < 1:
+                ends[r["seed"]] = float(r["sim_steps"])
+    return list(ends.values())
 
 
 def summary(envs, out: Path) -> None:
     for env_name in envs:
         d = out / env_name
-        arms = {arm: load_arm(d, arm) for arm in ARMS}
-        if any(a is None for a in arms.values()):
-            print(f"{env_name}: not every arm has a finished run yet")
+        data = {c: load_arms(d, c) for c in ("eval_return", "train_return")}
+        if data["eval_return"] is None:
+            print(f"{env_name}: no evaluation of both arms yet")
             continue
-        steps = np.array(sorted(set(arms["baseline"][0]) & set(arms["pretrained"][0])))
-        curves = {a: y[:, np.isin(x, steps)] for a, (x, y) in arms.items()}
-        row = stats.compare(steps, curves["baseline"], curves["pretrained"])
-        ends = [pretrain_end(read_log(r), json.loads((r / "manifest.json").read_text()))
-                for r in d.glob("pretrained-s*") if (r / "done.json").exists()]  # fmt: skip
-        ends = [e for e in ends if e is not None]
-        row["pretrain_end"] = float(np.mean(ends)) if ends else None
+        rows = {}
+        for c, dat in data.items():
+            if dat is not None:
+                cv = dat["curves"]
+                rows[c] = stats.compare(dat["steps"], cv["baseline"], cv["pretrained"])
+        pre = next(a["point"] for a in data["eval_return"]["arms"] if a["name"] == "pretrained")
+        ends = pretrain_ends(d, pre)
+        end = float(np.mean(ends)) if ends else None
+        row = {**rows["eval_return"], "pretrain_end": end}
+        if "train_return" in rows:
+            row["train_return"] = rows["train_return"]
         (d / "summary.json").write_text(json.dumps(row, indent=1) + "\n")
-        _plot(d / "returns.png", steps, curves, env_name, row["pretrain_end"])
-        print(
-            f"{env_name}: final {report.row_ci(row, 'base_final')} (baseline) against "
-            f"{report.row_ci(row, 'pre_final')} (pretrained), difference "
-            f"{report.row_ci(row, 'diff_final')}; AUC difference {report.row_ci(row, 'diff_auc')};"
-            f" efficiency factor {report.factor(row)}; seeds {row['n_base']} and {row['n_pre']}"
-        )
+        _plot(d / "returns.png", data, env_name, end)
+        for c, r in rows.items():
+            what = "evaluation (mean)" if c == "eval_return" else "training episodes (samples)"
+            print(
+                f"{env_name}, {what}: final {report.row_ci(r, 'base_final')} (baseline) against "
+                f"{report.row_ci(r, 'pre_final')} (pretrained), difference "
+                f"{report.row_ci(r, 'diff_final')}; AUC difference {report.row_ci(r, 'diff_auc')};"
+                f" efficiency factor {report.factor(r)}; seeds {r['n_base']} and {r['n_pre']}"
+            )
 
 
-def _plot(path: Path, steps, curves: dict, env_name: str, end: float | None) -> None:
+def _plot(path: Path, data: dict, env_name: str, end: float | None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    titles = {
+        "eval_return": "evaluation: the policy's mean",
+        "train_return": "training episodes: the policy's samples",
+    }
+    panels = [(c, t) for c, t in titles.items() if data.get(c)]
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4), squeeze=False)
     names = {"baseline": "continuous ACER", "pretrained": "+ pretraining"}
-    for arm, color in zip(ARMS, ("tab:blue", "tab:red"), strict=True):
-        m, lo, hi = report.band(curves[arm])
-        label = f"{names[arm]} ({len(curves[arm])} seeds)"
-        ax.plot(steps, m, color=color, label=label)
-        ax.fill_between(steps, lo, hi, color=color, alpha=0.2)
-    if end is not None:
-        ax.axvline(end, color="k", ls="--", lw=1, label="pretraining ends (mean)")
-    ax.set_xlabel("simulation steps")
-    ax.set_ylabel("evaluation return")
-    ax.set_title(f"continuous ACER, {env_name}: mean and 95% band over seeds")
-    ax.legend()
-    ax.grid(alpha=0.3)
+    for ax, (c, title) in zip(axes[0], panels, strict=True):
+        steps, curves = data[c]["steps"], data[c]["curves"]
+        for arm, color in zip(ARMS, ("tab:blue", "tab:red"), strict=True):
+            m, lo, hi = report.band(curves[arm])
+            ax.plot(steps, m, color=color, label=f"{names[arm]} ({len(curves[arm])} seeds)")
+            ax.fill_between(steps, lo, hi, color=color, alpha=0.2)
+        if end is not None:
+            ax.axvline(end, color="k", ls="--", lw=1, label="pretraining ends (mean)")
+        ax.set_xlabel("simulation steps")
+        ax.set_ylabel("return")
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0][0].legend()
+    fig.suptitle(f"continuous ACER, {env_name}: mean and 95% band over seeds")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -200,6 +262,8 @@ def main(argv=None) -> None:
     p.add_argument("--arms", default=",".join(ARMS), help="comma-separated, of " + ",".join(ARMS))
     p.add_argument("--total-sim-steps", type=int, help="per run (default: the scale's)")
     p.add_argument("--out", help="results folder (default: the scale's)")
+    p.add_argument("--checkpoint-every", type=int, default=25, help="chunks (0: never)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     scale = SCALES[a.scale]
     envs = a.envs.split(",") if a.envs else list(scale.envs)
@@ -214,7 +278,7 @@ def main(argv=None) -> None:
         config = dataclasses.replace(config, total_sim_steps=a.total_sim_steps)
     out = Path(a.out or scale.out)
     if a.phase == "run":
-        run(scale, config, envs, seeds, arms, out)
+        run(scale, config, envs, seeds, arms, out, not a.no_progress, a.checkpoint_every)
     summary(envs, out)
 
 

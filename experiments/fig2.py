@@ -43,7 +43,6 @@ No tyro: this runs where only jax, flax, optax, brax and matplotlib are installe
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import functools
 import json
@@ -380,36 +379,12 @@ def time_program(
 
 
 def load_curves(task_dir: Path) -> tuple[np.ndarray, dict[int, np.ndarray], dict[int, list]]:
-    """The evaluations of a sweep folder: ``(steps [E], {point: returns [S, E]}, {point:
-    seeds})``, NaN where a seed has no evaluation at a step. The one place that knows the
-    files' columns: ``evals.csv`` (``point``, ``seed``, ``kind``, ``sim_steps`` of the
-    evaluated actor, ``eval_return``; the folded evaluations where there are any, else the
-    separate ones, never ``final``), or, for a sweep that wrote none, ``curves.csv``'s
-    ``eval_return``."""
-    path = task_dir / "evals.csv"
-    if not path.exists():
-        path = task_dir / "curves.csv"
-    with open(path, newline="") as f:
-        table = list(csv.DictReader(f))
-    kinds = {r.get("kind") for r in table}
-    kind = "folded" if "folded" in kinds else "separate" if "separate" in kinds else None
-    rows = []
-    for r in table:
-        v = r.get("eval_return", "")
-        if r.get("kind") != kind or v in ("", "nan") or not math.isfinite(float(v)):
-            continue
-        rows.append((int(r["point"]), int(r["seed"]), int(float(r["sim_steps"])), float(v)))
-    steps = np.array(sorted({s for _, _, s, _ in rows}), np.float64)
-    col = {s: i for i, s in enumerate(steps)}
-    seeds: dict[int, list] = {}
-    for p, s, _, _ in rows:
-        seeds.setdefault(p, [])
-        if s not in seeds[p]:
-            seeds[p].append(s)
-    curves = {p: np.full((len(ss), len(steps)), np.nan) for p, ss in seeds.items()}
-    for p, s, st, v in rows:
-        curves[p][seeds[p].index(s), col[st]] = v
-    return steps, curves, seeds
+    """The evaluations of a sweep folder, ``(steps, {point: returns [S, E]}, {point:
+    seeds})``: ``jaxpre.plotting.sweep_curves``, the one place that knows the files'
+    columns."""
+    from jaxpre.plotting import sweep_curves
+
+    return sweep_curves(task_dir)
 
 
 def load_task(task_dir: Path) -> dict | None:

@@ -45,6 +45,44 @@ def eval_curve(evals: list[dict]) -> tuple[np.ndarray, np.ndarray, tuple | None]
     return x[order], y[order], final
 
 
+def sweep_curves(
+    sweep_dir, column: str = "eval_return"
+) -> tuple[np.ndarray, dict[int, np.ndarray], dict[int, list]]:
+    """The curves of a sweep folder (``jaxpre.sweep.run_sweep``'s outputs): ``(steps [E],
+    {point: values [S, E]}, {point: seeds})``, NaN where a seed has no value at a step.
+
+    ``eval_return``: ``evals.csv`` (``point``, ``seed``, ``kind``, ``sim_steps`` of the
+    evaluated actor, ``eval_return``; the folded evaluations where there are any, else the
+    separate ones, never ``final``), or, for a sweep that wrote none, ``curves.csv``'s
+    column. Another ``column`` (``train_return``, a loss): ``curves.csv``, one value per
+    chunk at the chunk's last simulation step."""
+    d = Path(sweep_dir)
+    path = d / "evals.csv"
+    if column != "eval_return" or not path.exists():
+        path = d / "curves.csv"
+    with open(path, newline="") as f:
+        table = list(csv.DictReader(f))
+    kinds = {r.get("kind") for r in table}
+    kind = "folded" if "folded" in kinds else "separate" if "separate" in kinds else None
+    rows = []
+    for r in table:
+        v = r.get(column, "")
+        if r.get("kind") != kind or v in ("", "nan") or not np.isfinite(float(v)):
+            continue
+        rows.append((int(r["point"]), int(r["seed"]), int(float(r["sim_steps"])), float(v)))
+    steps = np.array(sorted({s for _, _, s, _ in rows}), np.float64)
+    col = {s: i for i, s in enumerate(steps)}
+    seeds: dict[int, list] = {}
+    for p, s, _, _ in rows:
+        seeds.setdefault(p, [])
+        if s not in seeds[p]:
+            seeds[p].append(s)
+    curves = {p: np.full((len(ss), len(steps)), np.nan) for p, ss in seeds.items()}
+    for p, s, st, v in rows:
+        curves[p][seeds[p].index(s), col[st]] = v
+    return steps, curves, seeds
+
+
 def curve(rows, x="sim_steps", y="eval_return"):
     pts = [(float(r[x]), float(r[y])) for r in rows if r.get(y) not in (None, "", "nan")]
     if not pts:

@@ -20,7 +20,8 @@ from the files on disk. Both measures, because the policy's mean and its samples
 disagree: the mean can stand still in most episodes where the samples run (see
 results/README.md).
 
-Scales (``SCALES``): ``gpu`` the 'gpu' preset (128 envs, 50-step rollouts), 4 seeds, 1M
+Scales (``SCALES``): ``gpu`` 32 envs of 20-step rollouts, replay ratio 16 with at most 32
+replay updates (about 26k updates in 1M steps), the 'fast' physics, 4 seeds, 1M
 simulation steps, halfcheetah and hopper; ``cpu`` the settings of the committed CPU run
 (``experiments/cacer_cpu.py`` reads them from here: the quickstart preset, 4 envs of
 20-step rollouts, replay ratio 4 with at most 8 replay updates, Adam 5e-4, initial std
@@ -60,9 +61,23 @@ class Scale:
 
 
 SCALES = {
+    # the 'gpu' preset's 128 envs of 50-step rollouts make ~800 updates in 1M steps, too few
+    # to move the policy (a CPU pilot at 128 x 50: no gain in 64k steps; at 32 x 20 with
+    # replay ratio 8: none in 300k); these settings, piloted on the CPU for 600k steps (one
+    # seed, no demonstrations), learn: the training episodes' return rises from 250k steps
     "gpu": Scale(
-        dataclasses.replace(CONFIG_PRESETS["gpu"], log_std_init=-0.5),
-        CACERHyper(policy_lr=5e-4, critic_lr=5e-4, replay_ratio=4.0),
+        dataclasses.replace(
+            CONFIG_PRESETS["gpu"],
+            num_envs=32,
+            rollout_len=20,
+            batch_size=32,
+            max_replay=32,
+            iterations_per_chunk=15,
+            log_std_init=-0.5,
+            eval_every_steps=20_000,
+            physics="fast",
+        ),
+        CACERHyper(policy_lr=5e-4, critic_lr=5e-4, replay_ratio=16.0),
         4,
         ("halfcheetah", "hopper"),
         "results/acer-continuous/gpu",

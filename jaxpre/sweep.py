@@ -998,6 +998,12 @@ def _result_arrays(host: _Host, config: DDPGConfig, n_runs, P, S, eval_every, fi
     return curves, evals, kind, final, cut(host.done)
 
 
+def _latest(returns: np.ndarray) -> float:
+    """The last finite value of a run's snapshot returns (NaN: not completed yet)."""
+    done = returns[np.isfinite(returns)]
+    return float(done[-1]) if done.size else float("nan")
+
+
 def run_sweep(
     config: DDPGConfig,
     base_hyper: DDPGHyper,
@@ -1258,7 +1264,7 @@ def run_sweep(
                     post = {"steps": f"{int(m['sim_steps'][0]):,}"}
                     ret = np.where(keep, m.get("eval_return", np.nan), np.nan)[:live]
                     if folded:  # each run's latest completed snapshot
-                        ret = [final_return(r) for r in host.folded["eval_return"][sl][:live]]
+                        ret = [_latest(r) for r in host.folded["eval_return"][sl][:live]]
                     if np.isfinite(ret).any():
                         post["return"] = f"{np.nanmean(ret):.1f}"
                     bar.set_postfix(post)

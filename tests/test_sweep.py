@@ -268,6 +268,22 @@ def test_new_grid_values_do_not_retrace(demos, swept):
     _close(res.curves["critic_loss"][2:, :, -1], finals[1])
 
 
+def test_progress_bar_shows_the_latest_folded_return(demos, swept, capsys):
+    """The progress bar (on by default in ``jaxpre sweep``) shows the mean over the runs of
+    each run's latest completed snapshot (it raised a TypeError after the first chunk)."""
+    _, _, prog = swept
+    res = sweep.run_sweep(CFG, HYPER, GRID, SEEDS, demos=demos, program=prog, progress=True)
+    err = capsys.readouterr().err.replace("\r", "\n")
+    shown = [line for line in err.splitlines() if "return=" in line]
+    assert shown, err
+    last = float(shown[-1].split("return=")[1].split("]")[0].split(",")[0])
+    ev = np.asarray(res.evals["eval_return"])
+    assert np.nanmin(ev) - 0.05 <= last <= np.nanmax(ev) + 0.05
+    # the value read per run: its last completed snapshot
+    assert sweep._latest(np.array([1.0, 2.0, np.nan, np.nan])) == 2.0
+    assert np.isnan(sweep._latest(np.array([np.nan, np.nan])))
+
+
 def test_static_or_unknown_grid_key_errors(demos):
     with pytest.raises(ValueError, match="static DDPGConfig field.*recompile.*not sweepable"):
         sweep.run_sweep(CFG, HYPER, {"num_envs": [2, 4]}, 1, progress=False)

@@ -327,29 +327,43 @@ class CACER:
         return state, (step, stats)
 
     def iteration(self, state: CACERState, hyper: CACERHyper, demo_arrays, expert=True):
+        """One rollout and its updates. ``expert``: True, the updates with the expert term;
+        False, plain ones; a bool array (unbatched under ``vmap``), a ``lax.cond`` between
+        the two around the updates (the physics stays outside it, compiled once)."""
         cfg = self.config
         state, (steps, stats) = jax.lax.scan(self.env_step, state, None, length=cfg.rollout_len)
         rollout = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), steps)  # [E, T, ...]
         slot = state.replay_count % cfg.replay_rollouts
         replay = jax.tree.map(lambda r, x: r.at[slot].set(x), state.replay, rollout)
         state = state.replace(replay=replay, replay_count=state.replay_count + 1)
-        state, aux = self.update(state, rollout, hyper, demo_arrays, expert)
-        key, k_n = jax.random.split(state.key)
-        n_replay = jnp.minimum(jax.random.poisson(k_n, hyper.replay_ratio), cfg.max_replay)
-        filled = jnp.minimum(state.replay_count, cfg.replay_rollouts)
 
-        def replay_update(i, s):
-            def go(s):
-                k, k_s, k_e = jax.random.split(s.key, 3)
-                idx_s = jax.random.randint(k_s, (cfg.batch_size,), 0, filled)
-                idx_e = jax.random.randint(k_e, (cfg.batch_size,), 0, cfg.num_envs)
-                batch = jax.tree.map(lambda r: r[idx_s, idx_e], s.replay)
-                return self.update(s.replace(key=k), batch, hyper, demo_arrays, expert)[0]
+        def updates(expert: bool):
+            def run(state):
+                state, aux = self.update(state, rollout, hyper, demo_arrays, expert)
+                key, k_n = jax.random.split(state.key)
+                n_replay = jnp.minimum(jax.random.poisson(k_n, hyper.replay_ratio), cfg.max_replay)
+                filled = jnp.minimum(state.replay_count, cfg.replay_rollouts)
 
-            return jax.lax.cond(i < n_replay, go, lambda s: s, s)
+                def replay_update(i, s):
+                    def go(s):
+                        k, k_s, k_e = jax.random.split(s.key, 3)
+                        idx_s = jax.random.randint(k_s, (cfg.batch_size,), 0, filled)
+                        idx_e = jax.random.randint(k_e, (cfg.batch_size,), 0, cfg.num_envs)
+                        batch = jax.tree.map(lambda r: r[idx_s, idx_e], s.replay)
+                        return self.update(s.replace(key=k), batch, hyper, demo_arrays, expert)[0]
 
-        state = jax.lax.fori_loop(0, cfg.max_replay, replay_update, state.replace(key=key))
-        aux["replay_updates"] = n_replay.astype(jnp.float32)
+                    return jax.lax.cond(i < n_replay, go, lambda s: s, s)
+
+                state = jax.lax.fori_loop(0, cfg.max_replay, replay_update, state.replace(key=key))
+                aux["replay_updates"] = n_replay.astype(jnp.float32)
+                return state, aux
+
+            return run
+
+        if isinstance(expert, bool):
+            state, aux = updates(expert)(state)
+        else:
+            state, aux = jax.lax.cond(expert, updates(True), updates(False), state)
         stats = {k: jnp.sum(v, 0) if k != "eval" else v for k, v in stats.items()}
         return state, (stats, aux)
 
@@ -361,22 +375,21 @@ class CACER:
         """``iterations_per_chunk`` iterations in one scan. Pure; jit and vmap it.
 
         ``any_pretraining`` as in ``DDPG.chunk``: a bool (unbatched under ``vmap``, e.g.
-        ``jaxpre.sweep.any_pretraining`` of the batch) that chooses, for the whole chunk,
-        between the updates with the expert term (its per-run ``lax.cond``, a select under
-        ``vmap``) and plain ones; None: the updates with the expert term always."""
+        ``jaxpre.sweep.any_pretraining`` of the batch) that chooses, for the chunk, between
+        the updates with the expert term (its per-run ``lax.cond``, a select under ``vmap``)
+        and plain ones (``iteration``); None: the updates with the expert term always."""
         self.trace_count.append(1)
         if self.with_demos and demo_arrays is None:
             raise ValueError("this CACER was built with demonstrations: pass demo_arrays")
 
-        def scan(expert):
-            body = lambda s, _: self.iteration(s, hyper, demo_arrays, expert)  # noqa: E731
-            return jax.lax.scan(body, state, None, length=self.config.iterations_per_chunk)
-
-        if not self.with_demos or any_pretraining is None:
-            state, (stats, aux) = scan(self.with_demos)
+        if not self.with_demos:
+            expert = False
         else:
-            gate = jnp.asarray(any_pretraining, bool)
-            state, (stats, aux) = jax.lax.cond(gate, lambda: scan(True), lambda: scan(False))
+            expert = True if any_pretraining is None else jnp.asarray(any_pretraining, bool)
+        body = lambda s, _: self.iteration(s, hyper, demo_arrays, expert)  # noqa: E731
+        state, (stats, aux) = jax.lax.scan(
+            body, state, None, length=self.config.iterations_per_chunk
+        )
         ev = stats.pop("eval", None)  # [iterations, rollout_len, S]: one record per env step
         if ev is not None:
             ev = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), ev)

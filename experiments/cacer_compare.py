@@ -9,16 +9,17 @@ statistics (``jaxpre.stats.compare``).
 ``run``: per task one vmapped sweep (``jaxpre.sweep.run_sweep``, one compiled program) of
 the arms x seeds in OUT/ENV/: ``curves.csv`` (per run and chunk: the losses, the training
 episodes' return), ``evals.csv`` (the folded evaluations of the policy's mean),
-``summary.csv``, ``manifest.json``, written after every chunk, and ``cacer.json`` (the arms'
-grid points). A cut sweep resumes from its checkpoint (every ``--checkpoint-every`` chunks;
-deleted when it ends), a finished one is skipped. The pretrained arm learns from
-data/demos/ENV.npz. ``summary`` (also the end of ``run``): OUT/ENV/summary.json (final
-return and AUC, means with 95% bootstrap CIs over seeds, the difference, the efficiency
-factor; of the evaluations, and under ``train_return`` of the training episodes) and
-OUT/ENV/returns.png (mean and 95% band per arm, both measures, pretraining's mean end),
-from the files on disk. Both measures, because the policy's mean and its samples can
-disagree: the mean can stand still in most episodes where the samples run (see
-results/README.md).
+``summary.csv``, ``manifest.json``, written after every chunk, and ``cacer.json`` (the
+arms' grid points). A cut sweep resumes from its checkpoint (every ``--checkpoint-every``
+chunks; deleted when it ends), a finished one is skipped; ``--arms`` picks the sweep's
+points, and a folder holds one sweep (another set of arms there is refused: pass another
+``--out``). The pretrained arm learns from data/demos/ENV.npz. ``summary`` (also the end of
+``run``): OUT/ENV/summary.json (final return and AUC, means with 95% bootstrap CIs over
+seeds, the difference, the efficiency factor; of the evaluations, and under
+``train_return`` of the training episodes) and OUT/ENV/returns.png (mean and 95% band per
+arm, both measures, pretraining's mean end), from the files on disk. Both measures, because
+the policy's mean and its samples can disagree: the mean can stand still in most episodes
+where the samples run (see results/README.md).
 
 Scales (``SCALES``): ``gpu`` 32 envs of 20-step rollouts, replay ratio 16 with at most 32
 replay updates (about 26k updates in 1M steps), the 'fast' physics, 4 seeds, 1M
@@ -145,6 +146,11 @@ def run(scale: Scale, config: CACERConfig, envs, seeds: int, arms, out: Path,
         if _finished(d, info, cfg, seeds):
             print(f"{env_name}: done already ({d})")
             continue
+        if (d / "cacer.json").exists() and json.loads((d / "cacer.json").read_text()) != info:
+            raise SystemExit(
+                f"cacer_compare: {d} holds a sweep of other arms or settings (cacer.json); "
+                "a new sweep there would overwrite it: pass another --out"
+            )
         demos = None
         if "pretrained" in arms:
             env = make_env(env_name, backend=cfg.backend, physics=cfg.physics)

@@ -143,6 +143,10 @@ def test_run_is_one_sweep_per_task_and_a_rerun_skips_it(cc, tmp_path, capsys):
     cc.run(scale, cfg, ["toy"], 2, cc.ARMS, out, **kw)
     assert "done already" in capsys.readouterr().out
     assert (d / "evals.csv").stat().st_mtime_ns == mtime
+    # one arm alone into the same folder would overwrite the two-arm sweep: refused
+    with pytest.raises(SystemExit, match="holds a sweep of other arms"):
+        cc.run(scale, cfg, ["toy"], 2, ["baseline"], out, **kw)
+    assert (d / "evals.csv").stat().st_mtime_ns == mtime
 
 
 def test_bad_arguments_are_one_line_errors(cc):

@@ -47,7 +47,7 @@ import numpy as np
 
 from jaxpre import report, stats
 from jaxpre.agents.cacer_config import CONFIG_PRESETS, QUICKSTART_HYPER, CACERConfig, CACERHyper
-from jaxpre.plotting import sweep_curves
+from jaxpre.plotting import sweep_arms
 
 ARMS = ("baseline", "pretrained")
 PRETRAIN_SHARE = 0.36  # of the run's updates (fig3.py: 4M of the authors' 11M agent steps)
@@ -193,12 +193,10 @@ def load_arms(task_dir: Path, column: str = "eval_return") -> dict | None:
     if not (task_dir / "cacer.json").exists() or not (task_dir / "curves.csv").exists():
         return None
     arms = json.loads((task_dir / "cacer.json").read_text())["arms"]
-    steps, curves, _ = sweep_curves(task_dir, column)
-    by_name = {a["name"]: curves[a["point"]] for a in arms if a["point"] in curves}
-    if steps.size == 0 or len(by_name) < len(ARMS):
+    steps, curves = sweep_arms(task_dir, arms, column)
+    if len(curves) < len(ARMS):
         return None
-    ok = np.all([np.isfinite(c).all(axis=0) for c in by_name.values()], axis=0)
-    return {"steps": steps[ok], "curves": {k: v[:, ok] for k, v in by_name.items()}, "arms": arms}
+    return {"steps": steps, "curves": curves, "arms": arms}
 
 
 def pretrain_ends(task_dir: Path, point: int) -> list[float]:

@@ -397,18 +397,13 @@ def load_task(task_dir: Path) -> dict | None:
     if (task_dir / "fig2.json").exists():
         info = json.loads((task_dir / "fig2.json").read_text())
     arms = info.get("arms") or [{**a, "point": i} for i, a in enumerate(ARMS)]
-    steps, curves, _ = load_curves(task_dir)
-    if steps.size == 0:
+    from jaxpre.plotting import sweep_arms
+
+    # the steps where every run of every arm was evaluated
+    steps, curves = sweep_arms(task_dir, arms)
+    if not curves:
         return None
-    by_name = {a["name"]: curves[a["point"]] for a in arms if a["point"] in curves}
-    # keep the steps where every run of every arm was evaluated
-    ok = np.all([np.isfinite(c).all(axis=0) for c in by_name.values()], axis=0)
-    return {
-        "info": info,
-        "arms": arms,
-        "steps": steps[ok],
-        "curves": {k: v[:, ok] for k, v in by_name.items()},
-    }
+    return {"info": info, "arms": arms, "steps": steps, "curves": curves}
 
 
 # ----------------------------------------------------------------------------- text

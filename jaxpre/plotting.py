@@ -83,6 +83,21 @@ def sweep_curves(
     return steps, curves, seeds
 
 
+def sweep_arms(
+    sweep_dir, arms, column: str = "eval_return"
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """``(steps, {name: values [S, E]})`` of the named grid points of a sweep folder
+    (``arms``: mappings with ``name`` and ``point``; ``sweep_curves`` reads the column), on
+    the steps where every run of every arm has a value. Arms with no value at all are left
+    out."""
+    steps, curves, _ = sweep_curves(sweep_dir, column)
+    by_name = {a["name"]: curves[a["point"]] for a in arms if a["point"] in curves}
+    if not by_name:
+        return steps[:0], {}
+    ok = np.all([np.isfinite(c).all(axis=0) for c in by_name.values()], axis=0)
+    return steps[ok], {k: v[:, ok] for k, v in by_name.items()}
+
+
 def curve(rows, x="sim_steps", y="eval_return"):
     pts = [(float(r[x]), float(r[y])) for r in rows if r.get(y) not in (None, "", "nan")]
     if not pts:

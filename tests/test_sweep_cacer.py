@@ -125,3 +125,35 @@ def test_cacer_grid_keys_and_hyper_class():
     assert np.asarray(h.delta).tolist() == [HYPER.delta] * 2
     with pytest.raises(ConfigError, match="sweeps CACERHyper values, got a DDPGHyper"):
         sweep.run_sweep(CFG, DDPGHyper(), None, 1, progress=False)
+
+
+def test_the_sweep_acer_command_runs_the_same_sweep(swept, demos, tmp_path, capsys):
+    """``jaxpre sweep acer`` with the tiny config as --set items builds the sweep of
+    ``swept`` (same config, hyperparameters, grid, seeds and demonstrations) and writes
+    the same curves."""
+    import csv
+
+    from jaxpre import cli
+    from tests.tiny import tiny_sets
+
+    demo_file = demos.save(tmp_path / "demos.npz")
+    out = tmp_path / "cli"
+    cli.main(
+        ["sweep", "acer", "--env", "toy", "--set", *tiny_sets(CFG), "replay_ratio=1",
+         "--grid", "pretrain_updates=0,8", "--seeds", str(SEEDS), "--demos", demo_file,
+         "--out", str(out), "--no-progress", "--checkpoint-every", "0"]
+    )  # fmt: skip
+    assert "pretrain_updates" in capsys.readouterr().out  # the summary table
+
+    def rows(path):
+        with open(path, newline="") as f:
+            return list(csv.DictReader(f))
+
+    got, want = rows(out / "curves.csv"), rows(swept[1] / "curves.csv")
+    assert len(got) == len(want) == 2 * SEEDS * CFG.num_chunks
+    assert got[0].keys() == want[0].keys()
+    for g, w in zip(got, want, strict=True):
+        for k in ("pretrain_updates", "seed", "sim_steps", "train_steps", "pretraining"):
+            assert g[k] == w[k], k
+        for k in ("critic_loss", "policy_loss", "train_return"):
+            np.testing.assert_allclose(float(g[k]), float(w[k]), rtol=1e-5, atol=1e-6)

@@ -5,6 +5,7 @@
     jaxpre demos expert --algo ddpg --env hopper ...
     jaxpre demos collect --policy DIR --env hopper --episodes 10 ...
     jaxpre sweep ddpg --env halfcheetah --seeds 8 --grid lambda_q=0,1 ...
+    jaxpre sweep acer --env hopper --seeds 4 --grid pretrain_updates=0,9000 ...
     jaxpre plot RUN_DIR [RUN_DIR ...] --out FILE.png
 
 Every subcommand has ``--help``. One module per command group (``train``, ``demos``,
@@ -38,6 +39,7 @@ COMMANDS = {
     ("train", "acer"): _lazy("jaxpre.cli.train", "train_acer_main"),
     ("demos", "atari"): _lazy("jaxpre.cli.demos", "demos_atari_main"),
     ("sweep", "ddpg"): _lazy("jaxpre.cli.sweep", "sweep_ddpg_main"),
+    ("sweep", "acer"): _lazy("jaxpre.cli.sweep", "sweep_acer_main"),
     ("bench", "acer"): _lazy("jaxpre.cli.bench", "bench_acer_main"),
 }
 _PLOT = _lazy("jaxpre.cli.plot", "plot_main")

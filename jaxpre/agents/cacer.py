@@ -344,17 +344,20 @@ class CACER:
                 n_replay = jnp.minimum(jax.random.poisson(k_n, hyper.replay_ratio), cfg.max_replay)
                 filled = jnp.minimum(state.replay_count, cfg.replay_rollouts)
 
-                def replay_update(i, s):
-                    def go(s):
-                        k, k_s, k_e = jax.random.split(s.key, 3)
-                        idx_s = jax.random.randint(k_s, (cfg.batch_size,), 0, filled)
-                        idx_e = jax.random.randint(k_e, (cfg.batch_size,), 0, cfg.num_envs)
-                        batch = jax.tree.map(lambda r: r[idx_s, idx_e], s.replay)
-                        return self.update(s.replace(key=k), batch, hyper, demo_arrays, expert)[0]
+                def replay_update(carry):
+                    i, s = carry
+                    k, k_s, k_e = jax.random.split(s.key, 3)
+                    idx_s = jax.random.randint(k_s, (cfg.batch_size,), 0, filled)
+                    idx_e = jax.random.randint(k_e, (cfg.batch_size,), 0, cfg.num_envs)
+                    batch = jax.tree.map(lambda r: r[idx_s, idx_e], s.replay)
+                    s, _ = self.update(s.replace(key=k), batch, hyper, demo_arrays, expert)
+                    return i + 1, s
 
-                    return jax.lax.cond(i < n_replay, go, lambda s: s, s)
-
-                state = jax.lax.fori_loop(0, cfg.max_replay, replay_update, state.replace(key=key))
+                # a while loop, not max_replay passes: under vmap it runs as many updates as
+                # the batch's largest draw (each run keeps its own), not always max_replay
+                _, state = jax.lax.while_loop(
+                    lambda c: c[0] < n_replay, replay_update, (jnp.int32(0), state.replace(key=key))
+                )
                 aux["replay_updates"] = n_replay.astype(jnp.float32)
                 return state, aux
 

@@ -28,7 +28,8 @@ The baseline runs without demonstrations. Demonstrations: ``data/demos/<game>.np
 (``make demos-atari GAME=...``).
 
 A run's curve is its ``log.csv``: per chunk, the mean raw (unclipped) return of the
-training episodes that ended in it, against emulator frames. ``plot`` reads only the
+training episodes that ended in it (a chunk in which none ended carries the run's last
+return), against emulator frames. ``plot`` reads only the
 copied files (numpy, matplotlib) and writes ``ROOT/fig3.png`` and the tables between
 markers in ``docs/RESULTS.md`` (``jaxpre.stats.compare``: final return, AUC, efficiency
 factor and the verdict, as for Figure 2).
@@ -334,11 +335,23 @@ def pretrain_end(run: dict, frames_per_chunk: float) -> float | None:
     return float(start + p[i] * frames_per_chunk)
 
 
+def carry_forward(returns: np.ndarray) -> np.ndarray:
+    """A run's returns per chunk with a chunk in which no episode ended (NaN) given the
+    last return before it; NaN stays only before the first episode's end. (A chunk of a
+    long Atari episode otherwise drops that step from every run of the figure.)"""
+    out = np.array(returns, np.float64)
+    for i in range(1, out.size):
+        if np.isnan(out[i]):
+            out[i] = out[i - 1]
+    return out
+
+
 def load_game(game_dir: Path) -> dict | None:
     """``{"info", "steps", "curves": {arm: [S, E]}, "complete", "n_done", "pretrain_end"}``
     of a game folder, or None without runs. A run is kept when every arm has at least two
-    finished runs and it is finished; otherwise every run is kept. The steps are those where
-    every kept run has a return."""
+    finished runs and it is finished; otherwise every run is kept. A run's chunk without an
+    ended episode carries its last return (``carry_forward``); the steps are those where
+    every kept run has a return (all but the chunks before a run's first episode)."""
     if not game_dir.is_dir():
         return None
     info = {}
@@ -360,7 +373,7 @@ def load_game(game_dir: Path) -> dict | None:
 
     def on_grid(r):
         col = {f: i for i, f in enumerate(r["frames"])}
-        return r["returns"][[col[s] for s in grid]]
+        return carry_forward(r["returns"][[col[s] for s in grid]])
 
     curves = {a: np.stack([on_grid(r) for r in rs]) for a, rs in runs.items()}
     ok = np.all([np.isfinite(c).all(axis=0) for c in curves.values()], axis=0)

@@ -56,9 +56,11 @@ def test_tables_and_figure_from_logs(fig3, tmp_path):
     _write_game(fig3, root / "breakout", BASE, PRE)
     # a third pretrained seed, cut after 3 chunks: dropped, as both arms have 2 finished
     _write_run(root / "breakout" / "pretrained-s2", [0.0, 0.0, 0.0], PRETRAINING, done=False)
-    # gopher: only partial runs, one chunk without an ended episode
+    # gopher: only partial runs; a chunk without an ended episode (carries the run's last
+    # return) and one run's first chunk before its first episode (that step is dropped)
     gap = [list(r) for r in PRE]
-    gap[0][1] = float("nan")
+    gap[0][1:3] = [7.0, float("nan")]
+    gap[1][0] = float("nan")
     _write_game(fig3, root / "gopher", BASE, gap, done=False)
 
     data = fig3.load_game(root / "breakout")
@@ -67,7 +69,8 @@ def test_tables_and_figure_from_logs(fig3, tmp_path):
     assert data["n_done"] == {"baseline": 2, "pretrained": 2}
     assert data["pretrain_end"] == pytest.approx(1250.0)
     gop = fig3.load_game(root / "gopher")
-    assert gop["steps"].tolist() == [1000, 3000, 4000, 5000] and not gop["complete"]
+    assert gop["steps"].tolist() == [2000, 3000, 4000, 5000] and not gop["complete"]
+    np.testing.assert_array_equal(gop["curves"]["pretrained"], [[7, 7, 8, 8], [6, 8, 8, 8]])
     assert fig3.load_game(root / "carnival") is None
 
     md = tmp_path / "RESULTS.md"
@@ -87,6 +90,13 @@ def test_tables_and_figure_from_logs(fig3, tmp_path):
 
     out = fig3.plot_root(root)
     assert out == root / "fig3.png" and out.stat().st_size > 10_000
+
+
+def test_carry_forward_fills_chunks_without_an_episode(fig3):
+    nan = float("nan")
+    out = fig3.carry_forward([nan, nan, 3.0, nan, nan, 5.0, nan])
+    np.testing.assert_array_equal(out, [nan, nan, 3.0, 3.0, 3.0, 5.0, 5.0])
+    np.testing.assert_array_equal(fig3.carry_forward([1.0, 2.0]), [1.0, 2.0])
 
 
 def test_missing_demonstrations_fail_before_any_run(fig3, tmp_path):

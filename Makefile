@@ -10,7 +10,7 @@ OUTDIR  ?= runs
 
 .PHONY: install test lint format quickstart demos demos-all demos-atari acer-paper bench \
         bench-ddpg bench-acer bench-acer-layout bench-sweep bench-eval bench-gate bench-physics bench-peers faithfulness sweep-paper fig2 \
-        fig2-ablations fig2-plot fig2-cpu fig3 fig3-cpu fig3-plot methods methods-cpu clean
+        fig2-ablations fig2-plot fig2-cpu fig3 fig3-cpu fig3-plot methods methods-cpu cacer cacer-cpu clean
 
 install: $(STAMP)
 
@@ -113,6 +113,17 @@ methods: $(STAMP)
 # results/methods-cpu/ (projection: see the README).
 methods-cpu: $(STAMP)
 	$(BIN)/python experiments/methods.py run --scale cpu
+
+# Continuous ACER with and without pretraining (experiments/cacer_compare.py), per task
+# one vmapped sweep of both arms x seeds, resumable. GPU: halfcheetah and hopper, 4 seeds,
+# 1M steps, into results/acer-continuous/gpu/. CPU: halfcheetah, 5 seeds, 120k steps
+# (40 min), pinned to one core: on 2 cores this sweep has stalled at its first chunk
+# (results/README.md); without taskset it runs unpinned.
+cacer: $(STAMP)
+	$(BIN)/python experiments/cacer_compare.py run --scale gpu
+
+cacer-cpu: $(STAMP)
+	$(if $(shell command -v taskset),taskset -c 0 )$(BIN)/python experiments/cacer_compare.py run --scale cpu
 
 # The paper's Figure 3: ACER with and without pretraining, one run per game, arm and seed
 # (experiments/fig3.py; resumable: rerun the same command). GPU: the five games (each needs

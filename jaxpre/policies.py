@@ -3,6 +3,10 @@
 A policy is a folder with ``params.msgpack`` (flax serialization of the parameter pytree)
 and ``policy.json`` (algorithm, env, backend, observation and action sizes, hidden sizes,
 and free-form provenance such as the training command and its final return).
+
+``load_policy`` rebuilds the deterministic actor of each algorithm in ``LOADERS``: DDPG's
+actor (``MLPActor``), and continuous ACER's Gaussian policy (``GaussianPolicy``), whose
+deterministic action is its mean clipped to the action bounds saved with it.
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ import jax
 from flax import serialization
 
 from jaxpre.errors import UserError, one_line
-from jaxpre.networks import MLPActor
+from jaxpre.networks import GaussianPolicy, MLPActor
 from jaxpre.train import atomic_write
 
 POLICY_VERSION = 1
@@ -30,9 +34,11 @@ def save_policy(
     observation_size: int,
     action_size: int,
     hidden,
+    action_bounds: tuple[float, float] | None = None,
     extra: dict | None = None,
 ) -> Path:
-    """Write ``params`` and the metadata that rebuilds the network; returns the folder."""
+    """Write ``params`` and the metadata that rebuilds the network; returns the folder.
+    ``action_bounds``: (low, high) that a Gaussian policy's mean is clipped to."""
     d = Path(path)
     meta = {
         "version": POLICY_VERSION,
@@ -44,6 +50,8 @@ def save_policy(
         "hidden": [int(h) for h in hidden],
         "extra": extra or {},
     }
+    if action_bounds is not None:
+        meta["action_bounds"] = [float(action_bounds[0]), float(action_bounds[1])]
     blob = serialization.to_bytes(jax.device_get(params))
     atomic_write(d / "params.msgpack", lambda f: f.write(blob))
     atomic_write(d / "policy.json", lambda f: f.write(json.dumps(meta, indent=2).encode()))
@@ -56,15 +64,38 @@ def load_policy(path):
     meta = read_policy_meta(d)
     if meta.get("version") != POLICY_VERSION:
         raise UserError(f"{d}: policy version {meta.get('version')}, expected {POLICY_VERSION}")
-    if meta.get("algo") != "ddpg":
-        raise UserError(f"{d}: algo {meta.get('algo')!r} has no loader here")
+    loader = LOADERS.get(meta.get("algo"))
+    if loader is None:
+        raise UserError(
+            f"{d}: algo {meta.get('algo')!r} has no loader here (known: {sorted(LOADERS)})"
+        )
     try:
-        net = MLPActor(int(meta["action_size"]), tuple(int(h) for h in meta["hidden"]))
+        net, actor_fn = loader(meta)
         obs0 = jax.numpy.zeros((1, int(meta["observation_size"])))
-    except (KeyError, TypeError, ValueError) as e:
+    except (KeyError, TypeError, ValueError, IndexError) as e:
         raise UserError(f"{d}/policy.json is not a policy description ({e!r})") from None
     template = net.init(jax.random.PRNGKey(0), obs0)
-    return net.apply, read_params(d, template), meta
+    return actor_fn, read_params(d, template), meta
+
+
+def _ddpg_actor(meta):
+    net = MLPActor(int(meta["action_size"]), tuple(int(h) for h in meta["hidden"]))
+    return net, net.apply
+
+
+def _gaussian_mean(meta):
+    """Continuous ACER's deterministic policy: the Gaussian's mean, clipped to the bounds
+    (``jaxpre.agents.cacer.CACER.actor_fn``)."""
+    net = GaussianPolicy(int(meta["action_size"]), tuple(int(h) for h in meta["hidden"]))
+    low, high = (float(b) for b in meta["action_bounds"])
+
+    def actor_fn(params, obs):
+        return jax.numpy.clip(net.apply(params, obs)[0], low, high)
+
+    return net, actor_fn
+
+
+LOADERS = {"ddpg": _ddpg_actor, "acer-continuous": _gaussian_mean}
 
 
 def read_policy_meta(d: Path) -> dict:

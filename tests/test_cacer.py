@@ -161,3 +161,50 @@ def test_config_rules(change, msg):
 def test_hyper_rules(field, value):
     with pytest.raises(ConfigError, match=f"CACERHyper.{field}"):
         HYPER.replace(**{field: value}).validate()
+
+
+def test_saved_policy_reloads_as_the_clipped_mean(tmp_path):
+    from jaxpre.agents.cacer import make_cacer
+    from jaxpre.drivers.cacer import save_cacer_policy
+    from jaxpre.policies import load_policy
+
+    state, rows, evals = _run(tmp_path, "run")
+    path = save_cacer_policy(tmp_path / "pol", state, TINY, rows, evals=evals)
+    actor_fn, params, meta = load_policy(path)
+    assert meta["algo"] == "acer-continuous" and meta["action_bounds"] == [-1.0, 1.0]
+    assert meta["extra"]["sim_steps"] == rows[-1]["sim_steps"] == 80
+    agent = make_cacer(TINY)
+    # large observations push the (nearly homogeneous) mean past the bounds: the clip is tested
+    obs = 1e4 * jax.random.normal(jax.random.PRNGKey(1), (6, agent.env.observation_size))
+    mean = np.asarray(agent.policy_fn(state.actor, obs)[0])
+    assert np.abs(mean).max() > 1.0
+    np.testing.assert_array_equal(actor_fn(params, obs), agent.actor_fn(state.actor, obs))
+    np.testing.assert_array_equal(actor_fn(params, obs), np.clip(mean, -1.0, 1.0))
+    small = obs / 1e4  # inside the bounds the action is the mean itself
+    inside = np.asarray(agent.policy_fn(state.actor, small)[0])
+    assert np.abs(inside).max() < 1.0
+    np.testing.assert_array_equal(actor_fn(params, small), inside)
+
+
+def test_train_save_policy_then_collect_demonstrations(tmp_path, capsys):
+    """``jaxpre train acer --env ... --save-policy P`` writes a policy that ``jaxpre demos
+    collect --policy P`` records with: the recorded actions are the policy's own."""
+    from jaxpre import cli
+    from jaxpre.demos import format as demo_format
+    from jaxpre.policies import load_policy
+    from tests.tiny import tiny_sets
+
+    pol, out = tmp_path / "pol", tmp_path / "demos.npz"
+    cli.main(
+        ["train", "acer", "--env", "toy", "--set", *tiny_sets(TINY),
+         "--run-dir", str(tmp_path / "run"), "--save-policy", str(pol)]
+    )  # fmt: skip
+    cli.main(
+        ["demos", "collect", "--policy", str(pol), "--episodes", "2", "--episode-length", "15",
+         "--out", str(out)]
+    )  # fmt: skip
+    assert "2 episodes, 30 steps" in capsys.readouterr().out
+    d = demo_format.load(out)
+    assert d.metadata["extra"]["policy"]["algo"] == "acer-continuous"
+    actor_fn, params, _ = load_policy(pol)
+    np.testing.assert_allclose(d.action, actor_fn(params, d.obs), atol=1e-6)

@@ -18,7 +18,7 @@ from jaxpre.agents.ddpg_methods import check_method_needs, method_values, with_m
 from jaxpre.cli.args import _check_sets, apply_overrides, check_args
 from jaxpre.demos import format as demo_format
 from jaxpre.drivers.acer import save_acer_policy, train_acer
-from jaxpre.drivers.cacer import train_cacer
+from jaxpre.drivers.cacer import save_cacer_policy, train_cacer
 from jaxpre.drivers.ddpg import last_eval_return, save_ddpg_policy, train_ddpg
 from jaxpre.envs import atari
 from jaxpre.envs.brax import make_env
@@ -196,7 +196,8 @@ class TrainACERArgs:
     checkpoint_every: int = 10
     """Chunks between checkpoints (a checkpoint holds the whole replay)."""
     save_policy: str | None = None
-    """Also save the final network here (a policy folder, for `jaxpre demos atari`)."""
+    """Also save the final network here (a policy folder: for `jaxpre demos atari` with
+    --game, `jaxpre demos collect` with --env)."""
     max_minutes: float | None = None
     """Stop (checkpoint, save the policy) after the first chunk that ends this many minutes
     in; rerun the same command to resume."""
@@ -254,9 +255,13 @@ def train_cacer_main(a: TrainACERArgs):
         d = demo_format.load(a.demos, env=env, segment_length=config.demo_segment_length)
     run_dir = a.run_dir or f"runs/acer-{a.env}-s{a.seed}" + ("-demos" if d is not None else "")
     evals: list = []
-    _, rows = train_cacer(
+    state, rows = train_cacer(
         config, hyper, seed=a.seed, demos=d, run_dir=run_dir, resume=a.resume, evals=evals
     )
+    if a.save_policy:
+        save_cacer_policy(
+            a.save_policy, state, config, rows, extra={"run_dir": run_dir}, evals=evals
+        )
     last = last_eval_return(rows, evals)
     print(
         f"done: {rows[-1]['sim_steps']:,} simulation steps, {len(evals)} evaluations, last "

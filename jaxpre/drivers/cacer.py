@@ -1,12 +1,15 @@
 """Continuous ACER's host driver: ``train_cacer``, one run through DDPG's driver
 (``jaxpre.drivers.ddpg.train_ddpg`` with the CACER agent: the same progress bar, CSVs,
-folded and separate evaluations, checkpoints, resume and manifest)."""
+folded and separate evaluations, checkpoints, resume and manifest), and
+``save_cacer_policy``, DDPG's policy folder for the Gaussian policy (``load_policy`` and
+``jaxpre demos collect --policy`` read it)."""
 
 from __future__ import annotations
 
 from jaxpre.agents.cacer import FINITE_METRICS, make_cacer
 from jaxpre.agents.cacer_config import CACERConfig, CACERHyper
-from jaxpre.drivers.ddpg import train_ddpg
+from jaxpre.drivers.ddpg import save_ddpg_policy, train_ddpg
+from jaxpre.envs.brax import VecEnv
 
 ALGO = "acer-continuous"
 
@@ -26,3 +29,12 @@ def train_cacer(config: CACERConfig, hyper: CACERHyper, *, demos=None, **kwargs)
         finite_keys=FINITE_METRICS,
         **kwargs,
     )
+
+
+def save_cacer_policy(path, state, config: CACERConfig, rows, **kwargs):
+    """Saves the run's policy (its deterministic action: the mean, clipped to the action
+    bounds); keyword arguments as ``save_ddpg_policy`` (``extra``, ``best``, ``evals``)."""
+    return save_ddpg_policy(
+        path, state, config, rows, algo=ALGO,
+        action_bounds=(VecEnv.action_low, VecEnv.action_high), **kwargs,
+    )  # fmt: skip

@@ -167,10 +167,14 @@ def last_eval_return(rows, evals=None) -> float | None:
     return next((r["eval_return"] for r in reversed(rows) if "eval_return" in r), None)
 
 
-def save_ddpg_policy(path, state, config, rows, extra=None, best=None, evals=None):
+def save_ddpg_policy(
+    path, state, config, rows, extra=None, best=None, evals=None, algo="ddpg", action_bounds=None
+):
     """Saves the run's actor; with ``best`` (filled by ``train_ddpg(best=...)``) the actor of
     its best evaluation instead, recording which one was kept in the metadata. ``evals``
-    (filled by ``train_ddpg(evals=...)``) gives the final evaluation return."""
+    (filled by ``train_ddpg(evals=...)``) gives the final evaluation return. ``algo`` and
+    ``action_bounds``: as ``save_policy`` (continuous ACER's runs go through this driver too,
+    ``jaxpre.drivers.cacer.save_cacer_policy``)."""
     env = make_env(config.env, backend=config.backend)
     last = last_eval_return(rows, evals)
     actor, kept = state.actor, {"kept": "last"}
@@ -185,12 +189,13 @@ def save_ddpg_policy(path, state, config, rows, extra=None, best=None, evals=Non
     return save_policy(
         path,
         actor,
-        algo="ddpg",
+        algo=algo,
         env=config.env,
         backend=config.backend,
         observation_size=env.observation_size,
         action_size=env.action_size,
         hidden=config.hidden,
+        action_bounds=action_bounds,
         extra={
             "final_eval_return": last,
             "sim_steps": rows[-1]["sim_steps"],

@@ -262,3 +262,15 @@ def test_mujoco_settotalmass_warning_is_dropped_and_others_show(capfd):
 def test_error_types_are_value_errors_with_exit_codes():
     assert issubclass(ConfigError, ValueError) and ConfigError.exit_code == 2
     assert NonFiniteError.exit_code == 3
+
+
+def test_sweep_help_lists_the_task_and_presets_first():
+    """``jaxpre sweep ddpg|acer --help`` reads in order: the task, the agent's presets, then
+    the sweep's options (the field order of the argument dataclasses)."""
+    import dataclasses
+
+    from jaxpre.cli.sweep import SweepACER, SweepDDPG
+
+    names = lambda cls: [f.name for f in dataclasses.fields(cls)]  # noqa: E731
+    assert names(SweepDDPG)[:6] == ["env", "physics", "backend", "preset", "hyper_preset", "demos"]
+    assert names(SweepACER)[:4] == ["env", "physics", "preset", "demos"]

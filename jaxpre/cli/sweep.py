@@ -23,14 +23,22 @@ from jaxpre.errors import COUNT, POSITIVE, SIZE, ConfigError, NonFiniteError
 from jaxpre.sweep import SweepResult, check_grid, load_grid_file, parse_grid, run_sweep
 
 
+# The arguments are three dataclasses, so that `--help` lists them in a reader's order:
+# the task, the agent's presets, then the sweep's options. A dataclass lists its fields in
+# reverse MRO order: SweepDDPG's MRO is (SweepDDPG, _Sweep, _DDPGPresets, _Task), so
+# _Task's fields come first, then the presets, then the sweep's.
 @dataclass
-class _Sweep:
-    """The arguments both agents' sweeps take."""
-
+class _Task:
     env: str = "halfcheetah"
     """Brax task: halfcheetah, hopper or walker2d."""
     physics: Literal["brax", "fast", "warp"] = DEFAULT_PHYSICS
     """Physics setting (see `jaxpre train ddpg --help`)."""
+
+
+@dataclass
+class _Sweep(_Task):
+    """The arguments both agents' sweeps take."""
+
     demos: str | None = None
     """Demonstration file; without it pretraining is off in every grid point."""
     seeds: int = 8
@@ -75,9 +83,7 @@ class _Sweep:
 
 
 @dataclass
-class SweepDDPG(_Sweep):
-    """Sweep DDPG over a grid of traced hyperparameters x seeds, as one vmapped program."""
-
+class _DDPGPresets(_Task):
     backend: str = "mjx"
     """Brax backend, passed explicitly."""
     preset: Literal["paper", "gpu", "quickstart"] = "paper"
@@ -87,12 +93,20 @@ class SweepDDPG(_Sweep):
 
 
 @dataclass
-class SweepACER(_Sweep):
-    """Sweep continuous ACER (Gaussian policy, SDN critic) on a Brax task over a grid of
-    traced CACERHyper fields x seeds, as one vmapped program."""
-
+class _ACERPresets(_Task):
     preset: Literal["paper", "gpu", "quickstart"] = "paper"
     """Static preset (see `jaxpre train acer --help`, --env)."""
+
+
+@dataclass
+class SweepDDPG(_Sweep, _DDPGPresets):
+    """Sweep DDPG over a grid of traced hyperparameters x seeds, as one vmapped program."""
+
+
+@dataclass
+class SweepACER(_Sweep, _ACERPresets):
+    """Sweep continuous ACER (Gaussian policy, SDN critic) on a Brax task over a grid of
+    traced CACERHyper fields x seeds, as one vmapped program."""
 
 
 def _grid(a: _Sweep, hyper: type) -> dict[str, list[float]]:

@@ -590,6 +590,8 @@ def write_results_md(root: Path, path: Path = RESULTS_MD, tasks=TASKS, ablations
     title = {
         "results/fig2": "At the paper's scale (GPU, `make fig2`)",
         "results/fig2-cpu": "CPU version (`make fig2-cpu ENV=...`)",
+        "results/fig2-cpu-300k": "CPU version, 300k steps (`--scale cpu --physics fast "
+        "--total-sim-steps 300000 --root results/fig2-cpu-300k`)",
     }.get(str(root), f"`{root}`")
     block = [f"<!-- BEGIN fig2 {root} -->", f"## {title}", "", tables_markdown(root, tasks)]
     if ablations:

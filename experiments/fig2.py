@@ -9,6 +9,7 @@ Walker2d, each task one vmapped sweep (``jaxpre.sweep.run_sweep``), with its tab
     python experiments/fig2.py run  --scale cpu --ablations --tasks hopper --arms paper \
         --ablation-dir ablations-hopper                 # another task's grid: its own folder
     python experiments/fig2.py run  --scale cpu --tasks halfcheetah  # the CPU version
+    python experiments/fig2.py run  --scale cpu-300k --tasks hopper  # 300k steps, fast physics
     python experiments/fig2.py plot --root results/fig2              # figure + docs/RESULTS.md
     python experiments/fig2.py time --scale cpu --task halfcheetah   # project the run time
 
@@ -21,7 +22,8 @@ simulation steps; 4 evaluation episodes every 10k steps, evaluated apart from tr
 which is cheaper on a CPU, where every evaluation env costs its physics). Both use
 the 'tuned' hyperparameters, lambda_Q = lambda_pi = 1 and the paper's 30,000 pretraining
 updates (60,000 simulation steps), 8 seeds per arm, and the demonstrations in
-``data/demos/<task>.npz``.
+``data/demos/<task>.npz``. ``cpu-300k`` is ``cpu`` run to 300k simulation steps on the
+'fast' physics (``results/fig2-cpu-300k``).
 
 Outputs, per task, in ``ROOT/<task>/`` (``ROOT/ablations/`` for the ablation grid, or
 ``ROOT/ablations-NAME/`` for a subset run as its own program): the
@@ -74,6 +76,7 @@ class Scale:
     root: str
     note: str
     checkpoint_every: int = 25  # chunks between sweep checkpoints (a cut run resumes there)
+    physics: str | None = None  # the physics setting (None: the preset's); --physics overrides
 
 
 SCALES = {
@@ -83,6 +86,11 @@ SCALES = {
     # 16 envs x 125 iterations = 2,000 steps per chunk, a separate evaluation every 5th
     # (a checkpoint every 5 chunks: 16 small buffers, and a 2-core run is easily cut)
     "cpu": Scale("quickstart", 125, 0, 5, 120_000, 8, 4, "results/fig2-cpu", "CPU version", 5),
+    # the CPU version 2.5x as long, on the 'fast' physics (2.8x faster per step on 2 cores)
+    "cpu-300k": Scale(
+        "quickstart", 125, 0, 5, 300_000, 8, 4, "results/fig2-cpu-300k", "CPU version, 300k steps",
+        5, "fast",
+    ),  # fmt: skip
 }
 
 # the paper's comparison: the same hyperparameters, pretraining on or off
@@ -168,7 +176,7 @@ def build(
         preset,
         env=task,
         backend=backend,
-        physics=physics or preset.physics,
+        physics=physics or scale.physics or preset.physics,
         iterations_per_chunk=scale.iterations_per_chunk,
         total_sim_steps=total_sim_steps or scale.total_sim_steps,
         eval_every_steps=scale.eval_every_steps,
@@ -590,8 +598,7 @@ def write_results_md(root: Path, path: Path = RESULTS_MD, tasks=TASKS, ablations
     title = {
         "results/fig2": "At the paper's scale (GPU, `make fig2`)",
         "results/fig2-cpu": "CPU version (`make fig2-cpu ENV=...`)",
-        "results/fig2-cpu-300k": "CPU version, 300k steps (`--scale cpu --physics fast "
-        "--total-sim-steps 300000 --root results/fig2-cpu-300k`)",
+        "results/fig2-cpu-300k": "CPU version, 300k steps (`make fig2-cpu-300k ENV=...`)",
     }.get(str(root), f"`{root}`")
     block = [f"<!-- BEGIN fig2 {root} -->", f"## {title}", "", tables_markdown(root, tasks)]
     if ablations:

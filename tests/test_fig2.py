@@ -314,3 +314,15 @@ def test_pretrain_actions_metrics_table_and_arguments():
     ):
         with pytest.raises(SystemExit, match=msg):
             pa.main(argv)
+
+
+def test_the_300k_cpu_scale_is_the_cpu_scale_longer_on_fast_physics(fig2):
+    cpu, long = fig2.SCALES["cpu"], fig2.SCALES["cpu-300k"]
+    c_cpu, h_cpu = fig2.build("hopper", cpu)
+    c_long, h_long = fig2.build("hopper", long)
+    assert c_long.total_sim_steps == 300_000 and c_long.physics == "fast"
+    assert c_cpu.physics == "brax"  # the preset's
+    # the rest is the CPU scale's: the same program but for the run length and the physics
+    same = dataclasses.replace(c_long, total_sim_steps=c_cpu.total_sim_steps, physics="brax")
+    assert same == c_cpu and h_long == h_cpu
+    assert fig2.build("hopper", long, physics="brax")[0].physics == "brax"  # --physics wins

@@ -86,12 +86,15 @@ SCALES = {
     # 16 envs x 125 iterations = 2,000 steps per chunk, a separate evaluation every 5th
     # (a checkpoint every 5 chunks: 16 small buffers, and a 2-core run is easily cut)
     "cpu": Scale("quickstart", 125, 0, 5, 120_000, 8, 4, "results/fig2-cpu", "CPU version", 5),
-    # the CPU version 2.5x as long, on the 'fast' physics (2.8x faster per step on 2 cores)
-    "cpu-300k": Scale(
-        "quickstart", 125, 0, 5, 300_000, 8, 4, "results/fig2-cpu-300k", "CPU version, 300k steps",
-        5, "fast",
-    ),  # fmt: skip
 }
+# the CPU version 2.5x as long, on the 'fast' physics (2.8x faster per step on 2 cores)
+SCALES["cpu-300k"] = dataclasses.replace(
+    SCALES["cpu"],
+    total_sim_steps=300_000,
+    root="results/fig2-cpu-300k",
+    note="CPU version, 300k steps",
+    physics="fast",
+)
 
 # the paper's comparison: the same hyperparameters, pretraining on or off
 ARMS = [

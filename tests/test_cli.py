@@ -49,6 +49,15 @@ def files(tmp_path_factory):
     (d / "policy").mkdir()
     (d / "policy" / "policy.json").write_text("{not json")
     (d / "policy" / "params.msgpack").write_bytes(b"")
+    (d / "acer-policy").mkdir()  # a discrete ACER policy: `demos atari` reads it, not `collect`
+    (d / "acer-policy" / "policy.json").write_text(json.dumps({"version": 1, "algo": "acer"}))
+    (d / "acer-policy" / "params.msgpack").write_bytes(b"")
+    (d / "no-bounds").mkdir()  # a continuous-ACER policy whose bounds are missing
+    (d / "no-bounds" / "policy.json").write_text(
+        json.dumps({"version": 1, "algo": "acer-continuous", "action_size": 2,
+                    "observation_size": 3, "hidden": [4]})
+    )  # fmt: skip
+    (d / "no-bounds" / "params.msgpack").write_bytes(b"")
     (d / "grid.json").write_text("[1, 2")
     (d / "run").mkdir()
     (d / "run" / "log.csv").write_text("chunk,sim_steps,eval_return\n0,10,1.0\n")
@@ -93,6 +102,8 @@ CASES = [
     (["demos", "expert", "--set", "critic_lr=0"], "DDPGHyper.critic_lr must be > 0"),
     (["demos", "collect", "--policy", "{d}/nope"], "is not a saved policy"),
     (["demos", "collect", "--policy", "{d}/policy"], "policy.json is not valid JSON"),
+    (["demos", "collect", "--policy", "{d}/acer-policy"], "algo 'acer' has no loader here"),
+    (["demos", "collect", "--policy", "{d}/no-bounds"], "is not a policy description"),
     (["demos", "collect", "--episodes", "0"], "--episodes must be an integer >= 1, got 0"),
     (["demos", "collect", "--noise-std", "-1"], "--noise-std must be >= 0"),
     (["demos", "atari", "--policy", "{d}/nope"], "is not a saved policy"),

@@ -238,17 +238,19 @@ def run_task(
             seeds,
             config.num_chunks * config.sim_steps_per_chunk,
             config.demo_batch_size,
+            config.physics,
         )
         have = (
             [a["name"] for a in old["arms"]],
             old["seeds"],
             old["total_sim_steps"],
             old["config"]["demo_batch_size"],
+            old["config"].get("physics", "brax"),  # runs from before the setting: brax's
         )
         if asked != have:
             raise SystemExit(
                 f"{out} holds a complete run of other settings (arms, seeds, steps, demo "
-                f"batch: {have}; "
+                f"batch, physics: {have}; "
                 f"asked {asked}): --force replaces it, or choose another --root"
             )
         print(f"{task}: complete in {out}, skipped (--force reruns it)")

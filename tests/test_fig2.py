@@ -264,6 +264,9 @@ def test_tiny_task_runs_as_one_sweep_reads_its_snapshots_and_is_skipped_once_com
     smaller = dict(kw, config_override=lambda c: dataclasses.replace(TOY_DDPG, demo_batch_size=2))
     with pytest.raises(SystemExit, match=r"complete run of other settings .* demo batch"):
         fig2.run_task("halfcheetah", scale, tmp_path / "root", arms, 2, **smaller)
+    fast = dict(kw, config_override=lambda c: dataclasses.replace(TOY_DDPG, physics="fast"))
+    with pytest.raises(SystemExit, match=r"complete run of other settings .* 'brax'\)"):
+        fig2.run_task("halfcheetah", scale, tmp_path / "root", arms, 2, **fast)
     assert (out / "curves.csv").stat().st_mtime_ns == before
 
 

@@ -72,7 +72,7 @@ def load_policy(path):
     try:
         net, actor_fn = loader(meta)
         obs0 = jax.numpy.zeros((1, int(meta["observation_size"])))
-    except (KeyError, TypeError, ValueError, IndexError) as e:
+    except (KeyError, TypeError, ValueError) as e:
         raise UserError(f"{d}/policy.json is not a policy description ({e!r})") from None
     template = net.init(jax.random.PRNGKey(0), obs0)
     return actor_fn, read_params(d, template), meta

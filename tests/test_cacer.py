@@ -97,9 +97,17 @@ def _check_run(rows, evals, run_dir):
         assert (run_dir / f).exists(), f
 
 
-def test_end_to_end_without_demos(tmp_path):
-    _, rows, evals = _run(tmp_path, "base")
-    _check_run(rows, evals, tmp_path / "base")
+@pytest.fixture(scope="module")
+def base_run(tmp_path_factory):
+    """The baseline run (TINY, HYPER, no demonstrations), shared by the tests that read it:
+    ``(state, rows, evals, run_dir)``."""
+    root = tmp_path_factory.mktemp("cacer-base")
+    return (*_run(root, "base"), root / "base")
+
+
+def test_end_to_end_without_demos(base_run):
+    _, rows, evals, run_dir = base_run
+    _check_run(rows, evals, run_dir)
     assert all(r["pretraining"] == 0.0 and r["expert_x"] == 0.0 for r in rows)
     # 4 iterations of 1 on-policy + Poisson(1) <= 2 replay updates per chunk
     assert 4 <= rows[0]["train_steps"] <= 12
@@ -119,8 +127,8 @@ class _Stop(Exception):
     pass
 
 
-def test_resume_equals_uninterrupted(tmp_path):
-    state_a, rows_a, evals_a = _run(tmp_path, "a")
+def test_resume_equals_uninterrupted(base_run, tmp_path):
+    state_a, rows_a, evals_a, _ = base_run  # the uninterrupted run
 
     def stop_after_first(c, row):
         if c == 0:
@@ -163,12 +171,12 @@ def test_hyper_rules(field, value):
         HYPER.replace(**{field: value}).validate()
 
 
-def test_saved_policy_reloads_as_the_clipped_mean(tmp_path):
+def test_saved_policy_reloads_as_the_clipped_mean(base_run, tmp_path):
     from jaxpre.agents.cacer import make_cacer
     from jaxpre.drivers.cacer import save_cacer_policy
     from jaxpre.policies import load_policy
 
-    state, rows, evals = _run(tmp_path, "run")
+    state, rows, evals, _ = base_run
     path = save_cacer_policy(tmp_path / "pol", state, TINY, rows, evals=evals)
     actor_fn, params, meta = load_policy(path)
     assert meta["algo"] == "acer-continuous" and meta["action_bounds"] == [-1.0, 1.0]

@@ -81,10 +81,40 @@ def test_every_command_takes_physics():
     from jaxpre.cli.train import TrainDDPG
 
     for cls in (TrainDDPG, DemosExpert, DemosCollect, SweepDDPG):
-        assert cls.__dataclass_fields__["physics"].default == physics.DEFAULT_PHYSICS
+        default = None if cls is DemosCollect else physics.DEFAULT_PHYSICS  # the policy's own
+        assert cls.__dataclass_fields__["physics"].default == default
         assert tyro.cli(cls, args=["--physics", "fast"]).physics == "fast"
         with pytest.raises(SystemExit):
             tyro.cli(cls, args=["--physics", "turbo"])
+
+
+def test_demos_collect_rolls_out_in_the_policys_physics(tmp_path, monkeypatch):
+    """`demos collect` records in the physics the expert was trained in unless told
+    otherwise; a policy saved before the setting was recorded was trained in 'brax'."""
+    import json
+
+    from jaxpre.cli import demos as cli_demos
+
+    seen = []
+
+    def fake_make_env(name, **kw):
+        seen.append(kw["physics"])
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(cli_demos, "make_env", fake_make_env)
+    monkeypatch.setattr(
+        cli_demos, "load_policy", lambda p: (None, None, json.loads(open(p).read()))
+    )
+    for extra, argv, want in [
+        ({"physics": "fast"}, [], "fast"),
+        ({}, [], "brax"),
+        ({"physics": "fast"}, ["--physics", "brax"], "brax"),
+    ]:
+        p = tmp_path / "meta.json"
+        p.write_text(json.dumps({"env": "hopper", "backend": "mjx", "extra": extra}))
+        with pytest.raises(RuntimeError, match="stop here"):
+            cli_demos.demos_collect_main(["--policy", str(p), *argv])
+        assert seen.pop() == want
 
 
 def test_warp_fails_at_once_without_cuda(monkeypatch):

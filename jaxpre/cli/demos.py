@@ -102,8 +102,9 @@ class DemosCollect:
     """Brax task (default: the policy's own)."""
     backend: str | None = None
     """Brax backend (default: the policy's own)."""
-    physics: Literal["brax", "fast", "warp"] = DEFAULT_PHYSICS
-    """Physics setting of the rollouts (see `jaxpre train ddpg --help`)."""
+    physics: Literal["brax", "fast", "warp"] | None = None
+    """Physics setting of the rollouts (see `jaxpre train ddpg --help`; default: the one the
+    policy was trained in, 'brax' for policies saved before the setting was recorded)."""
     episodes: int = 10
     """Number of complete episodes to record."""
     episode_length: int = 1000
@@ -116,6 +117,12 @@ class DemosCollect:
     """Output .npz (default data/demos/ENV.npz)."""
 
 
+def policy_physics(meta):
+    """The physics setting a saved policy was trained in: its record, or 'brax' for one
+    saved before policies recorded it (brax's own model files were then the only setting)."""
+    return (meta.get("extra") or {}).get("physics", "brax")
+
+
 def demos_collect_main(argv):
     a = tyro.cli(DemosCollect, args=argv, prog="jaxpre demos collect")
     check_args(
@@ -126,12 +133,13 @@ def demos_collect_main(argv):
     env_name = a.env or meta["env"]
     if env_name != meta["env"]:
         raise UserError(f"policy {a.policy} was trained on {meta['env']}, not {env_name}")
+    physics = a.physics or policy_physics(meta)
     env = make_env(
         env_name,
         backend=a.backend or meta["backend"],
         num_envs=a.episodes,
         episode_length=a.episode_length,
-        physics=a.physics,
+        physics=physics,
     )
     d = demo_collect.collect(
         env,
@@ -140,7 +148,7 @@ def demos_collect_main(argv):
         a.episodes,
         noise_std=a.noise_std,
         policy_source=str(a.policy),
-        extra={"policy": meta, "physics": a.physics},
+        extra={"policy": meta, "physics": physics},
     )
     out = a.out or f"data/demos/{env_name}.npz"
     d.save(out)

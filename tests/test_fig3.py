@@ -102,8 +102,14 @@ def test_carry_forward_fills_chunks_without_an_episode(fig3):
 def test_missing_demonstrations_fail_before_any_run(fig3, tmp_path):
     from jaxpre.errors import UserError
 
+    demos = tmp_path / "demos"  # breakout's file only, whichever games the repo ships
+    demos.mkdir()
+    (demos / "breakout.npz").symlink_to(ROOT / "data" / "demos" / "breakout.npz")
     with pytest.raises(UserError, match="make demos-atari GAME=gopher"):
-        fig3.run(fig3.SCALES["cpu"], tmp_path / "r", tmp_path / "w", games=("breakout", "gopher"))
+        fig3.run(
+            fig3.SCALES["cpu"], tmp_path / "r", tmp_path / "w", games=("breakout", "gopher"),
+            demos_dir=demos,
+        )  # fmt: skip
     assert not (tmp_path / "r").exists()
     with pytest.raises(SystemExit, match="unknown games"):
         fig3.run(fig3.SCALES["cpu"], tmp_path / "r", tmp_path / "w", games=("pong",))

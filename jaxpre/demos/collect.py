@@ -109,6 +109,12 @@ def collect(
     )
 
 
+def _empty_episode() -> dict[str, list]:
+    """An episode being recorded by ``collect_host``: newest frames, actions, rewards,
+    terminated and truncated flags."""
+    return {"o": [], "a": [], "r": [], "te": [], "tr": []}
+
+
 def collect_host(
     env: Any,
     policy_fn: Callable[[np.ndarray], Any],
@@ -145,7 +151,7 @@ def collect_host(
     num_envs, frame_stack = obs.shape[0], obs.shape[1]
     first = np.asarray(getattr(env, "first", np.ones(num_envs, bool)), bool)
     recording = first.copy()  # record an env only from a reset onwards
-    cur: list[dict[str, list]] = [{"o": [], "a": [], "r": [], "te": [], "tr": []} for _ in obs]
+    cur: list[dict[str, list]] = [_empty_episode() for _ in obs]
     want = [num_episodes // num_envs + (i < num_episodes % num_envs) for i in range(num_envs)]
     per_env: list[list[dict[str, list]]] = [[] for _ in range(num_envs)]
     steps = 0
@@ -170,7 +176,7 @@ def collect_host(
                     # ALE reset: it ended, terminated, at its last step
                     cur[i]["te"][-1] = True
                     per_env[i].append(cur[i])
-                    cur[i] = {"o": [], "a": [], "r": [], "te": [], "tr": []}
+                    cur[i] = _empty_episode()
                 recording[i] = True
                 continue
             if not recording[i]:
@@ -183,7 +189,7 @@ def collect_host(
             c["tr"].append(trunc[i])
             if term[i] or trunc[i]:
                 per_env[i].append(c)
-                cur[i] = {"o": [], "a": [], "r": [], "te": [], "tr": []}
+                cur[i] = _empty_episode()
         obs = np.array(out.obs)
         steps += 1
     done_eps = [per_env[i][j] for j in range(max(want)) for i in range(num_envs) if j < want[i]]

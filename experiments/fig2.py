@@ -271,9 +271,12 @@ def run_task(
         env=make_env(task, backend=config.backend),
         segment_length=config.demo_segment_length,
     )
+    if checkpoint_every is None:
+        checkpoint_every = scale.checkpoint_every
+    used = dataclasses.replace(scale, physics=config.physics, checkpoint_every=checkpoint_every)
     info = {
         "task": task,
-        "scale": dataclasses.asdict(scale),
+        "scale": dataclasses.asdict(used),  # with the physics and checkpoints this run used
         "arms": [{**a, "point": i} for i, a in enumerate(arms)],
         "seeds": seeds,
         "card": _card(),
@@ -311,7 +314,7 @@ def run_task(
         eval_every=scale.eval_every,
         progress=progress,
         resume=not force,
-        checkpoint_every=scale.checkpoint_every if checkpoint_every is None else checkpoint_every,
+        checkpoint_every=checkpoint_every,
     )
     info.update(
         complete=True,

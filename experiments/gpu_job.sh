@@ -23,13 +23,18 @@ export JOB_OUT=$J/out
 OUT=${OUT:-/tmp/jaxpre-out}
 mkdir -p "$OUT" "$JOB_OUT"
 t0=$(date +%s)
-noise="warn|warp|settotalmass|A.L.E:|Powered by Stella|^$"
+# lines dropped from the packed log (lower case; the sweep's own "jaxpre: warning" stays)
+noise="warn|warp|settotalmass|a.l.e:|powered by stella|^$"
 pack() {
-  tr '\r' '\n' < "$J/log" | grep -v -i -E "$noise" > "$OUT/$name.log"
+  tr '\r' '\n' < "$J/log" \
+    | awk -v n="$noise" '{ l = tolower($0) } l ~ /jaxpre: warning/ || l !~ n' > "$OUT/$name.log"
   # never the sweep checkpoints (replay buffers, GBs): they stay on the machine
   # written aside and renamed, so a call killed at its limit keeps the last whole archive
-  tar czf "$OUT/$name.tgz.part" --exclude="*checkpoint*.npz" -C "$J" out \
-    && mv -f "$OUT/$name.tgz.part" "$OUT/$name.tgz"
+  # (status 1: a file changed while read, as the sweep's outputs are rewritten each chunk
+  # through temp files and renames; the archive is still whole)
+  tar czf "$OUT/$name.tgz.part" --exclude="*checkpoint*.npz" --exclude=".*.tmp" \
+    --warning=no-file-changed --warning=no-file-removed -C "$J" out
+  (( $? <= 1 )) && mv -f "$OUT/$name.tgz.part" "$OUT/$name.tgz"
 }
 case "$phase" in
   start)

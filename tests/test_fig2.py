@@ -250,6 +250,9 @@ def test_tiny_task_runs_as_one_sweep_reads_its_snapshots_and_is_skipped_once_com
         and info["demo_return"] == pytest.approx(float(synthetic_demos().returns.mean()))
     )
     assert info["total_sim_steps"] == 300 and info["sim_steps_per_update"] == 2.0
+    # the scale as run: the config's physics and the checkpoints the call asked for
+    assert info["scale"]["physics"] == TOY_DDPG.physics and scale.physics is None
+    assert info["scale"]["checkpoint_every"] == scale.checkpoint_every
     with open(out / "evals.csv", newline="") as f:
         assert {r["kind"] for r in csv.DictReader(f)} == {"folded"}
     steps, curves, seeds = fig2.load_curves(out)

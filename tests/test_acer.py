@@ -310,6 +310,18 @@ def test_update_equals_reference_without_trust_region(trust_region, eps_in_sqrt,
     assert int(new.step) == 1
 
 
+def test_a_run_without_demonstrations_keeps_its_optimizer():
+    """The baseline of the authors' preset (no demonstrations, pretrain_updates still set)
+    never pretrains, so nothing restarts its optimiser at update pretrain_updates: the run
+    is the one without the switch."""
+    fresh = dataclasses.replace(TINY, fresh_optimizer_after_pretraining=True)
+    c_fresh, _ = _train(fresh, 2, None, 4)
+    c_base, _ = _train(TINY, 2, None, 4)
+    assert int(c_base.state.step) > HYPER.pretrain_updates  # the switch's update was run
+    for a, b in zip(jax.tree.leaves(c_fresh), jax.tree.leaves(c_base), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_fresh_optimizer_after_pretraining_restarts_rmsprop_at_the_switch():
     """The authors' second RMSProp: the update at which pretraining ends starts from a fresh
     optimiser state, so it equals an update of a newly initialised state; before it, and

@@ -131,6 +131,10 @@ def train_acer(
     """
     hyper.validate()
     sampler = _as_sampler(demos, config)
+    if sampler is None and config.fresh_optimizer_after_pretraining:
+        # no demonstrations, no pretraining: the baseline keeps its one optimiser throughout
+        # (the authors' use_expert=False run builds no second one to switch from)
+        config = dataclasses.replace(config, fresh_optimizer_after_pretraining=False)
     num_actions = atari.num_actions(config.game)
     fns = make_fns(config, num_actions, sampler.apply if sampler is not None else None)
     demo_arrays = sampler.arrays if sampler is not None else None

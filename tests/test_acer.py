@@ -147,6 +147,47 @@ def test_xla_rollout_equals_host_rollout(episodic_life):
     del xenv
 
 
+def test_xla_rollout_equals_host_rollout_when_a_life_is_lost_on_the_cap_frame():
+    """The cap case of the life-loss terminals (ALE resets the game after a life lost on
+    the frame the episode cap is reached): the fused rollout takes the step after it as the
+    autoreset step and logs the game there, as the host loop does."""
+    cfg = dataclasses.replace(TINY, episodic_life=True, max_episode_frames=108_000)
+    fns = acer_iteration.make_fns(cfg, 4)
+    state = acer.init(cfg, 4, jax.random.PRNGKey(0))
+    key, t = jax.random.PRNGKey(3), 5
+    env = atari.HostAtari(cfg.env_spec, seed=4)
+    start, lost = int(env._frame[0]), None
+    for i in range(2_000):  # env 0's first life loss under this policy: its frame count
+        a, _ = fns.act(state.params, env.obs, key, i)
+        st, _ = env.step(np.asarray(a))
+        if st.terminated[0]:
+            assert env.valid[0] and env.lives[0] > 0  # a life lost, not the game
+            lost, cap = i, int(env._frame[0]) - start
+            break
+    env.close()
+    assert lost is not None
+    cfg = dataclasses.replace(cfg, max_episode_frames=cap)
+    env = atari.HostAtari(cfg.env_spec, seed=4)
+    xenv, carry, step_fn = acer_iteration.init_env_carry(cfg, 4)
+    fused = acer_iteration.make_fused_rollout(cfg, 4, step_fn)
+    host_eps, fused_eps = [], []
+    for it in range(lost // t + 2):
+        r1 = acer_driver.host_rollout(env, fns.act, state.params, key, it * t, t)
+        carry, r2, ep = fused(state.params, carry, key, it * t)
+        for f in r1._fields:
+            np.testing.assert_array_equal(getattr(r1, f), np.asarray(getattr(r2, f)), f)
+        for name in ("lives", "valid", "first"):
+            np.testing.assert_array_equal(np.asarray(getattr(carry, name)), getattr(env, name))
+        returns, lengths = env.pop_completed()
+        host_eps += sorted(zip(returns, lengths, strict=True))
+        done = np.asarray(ep["done"])
+        ret, length = np.asarray(ep["ret"])[done].tolist(), np.asarray(ep["length"])[done].tolist()
+        fused_eps += sorted(zip(ret, length, strict=True))
+    env.close()
+    del xenv
+    assert host_eps == fused_eps and (lost + 1) in [n for _, n in host_eps]  # the case ran
+
+
 def test_fused_chunk_equals_host_iterations(demos):
     """Whole iterations in one jitted scan (the GPU default) == the host-driven loop."""
     # trust_region_on="logits": with the default "probs" the two runs of seed 3 part at the

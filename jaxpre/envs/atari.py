@@ -33,8 +33,9 @@ Deviations from the DeepMind (Mnih et al. 2015) recipe, on purpose:
   next step, whose episode frame number does not grow: the step is then the ignored
   autoreset step, and the game that ended before it is logged there
   (:func:`reset_after_life_loss`). Episode returns and lengths are whole games'. What
-  baselines does after a life loss (one no-op step, then FIRE) is not reproduced: the agent
-  acts from the next frame.
+  baselines does after a life loss is not reproduced: its vector env resets the wrappers,
+  which step a no-op, then actions 1 (FIRE) and 2, and the authors' runner zeroes the frame
+  stack at every done; here the agent acts from the next frame and the stack runs on.
 * sticky actions replace the 30 no-op starts as the main source of stochasticity, but the
   no-op starts are kept as well, as the issue asks.
 

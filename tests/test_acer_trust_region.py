@@ -75,7 +75,7 @@ def test_authors_preset_holds_the_released_runs_settings():
         assert (cfg.replay_frames_per_env, cfg.replay_start) == (50_000, 10_000)
         assert cfg.total_frames == 44_000_000 and cfg.rms_eps_in_sqrt
         assert (cfg.rms_decay, cfg.rms_eps, cfg.rms_initial_scale) == (0.99, 1e-5, 1.0)
-        assert cfg.fresh_optimizer_after_pretraining
+        assert cfg.fresh_optimizer_after_pretraining and cfg.max_episode_frames == 400_000
         assert (cfg.demo_batch, cfg.demo_len, cfg.expert_reduction) == (16, 20, "mean")
         assert (cfg.sticky, cfg.episodic_life, cfg.use_fire_reset, cfg.noop_max) == (
             0.0,

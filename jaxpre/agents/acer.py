@@ -270,6 +270,9 @@ AUTHORS = dict(
     sticky=0.0,  # *NoFrameskip-v4 (run_atari.py:43): no sticky actions
     episodic_life=True,  # wrap_deepmind(episode_life=True), atari_wrappers.py:190,193
     use_fire_reset=True,  # atari_wrappers.py:195
+    # gym's TimeLimit on the *NoFrameskip-v4 ids: 4 x 100,000 raw frames (a done there, so a
+    # terminal; here a truncation, bootstrapped)
+    max_episode_frames=400_000,
     entropy_cost=0.01,  # acer_simple.py:507 ent_coef
     lambda_q=0.5,  # expert terms enter as q_coef * expert_loss: acer_simple.py:154,196
     lambda_pi=0.5,

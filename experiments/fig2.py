@@ -886,8 +886,11 @@ def main(argv=None) -> None:
     if not a.no_plot:
         for f in plot_root(root):
             print(f"wrote {f}")
-        write_results_md(root)
-        print(f"wrote the tables of {root} into {RESULTS_MD}")
+        if Path(root).resolve().is_relative_to(Path.cwd().resolve()):
+            write_results_md(root)
+            print(f"wrote the tables of {root} into {RESULTS_MD}")
+        else:  # a scratch root (/tmp/...) has no place in the repository's results page
+            print(f"{root} is outside {Path.cwd()}: its tables are not written into {RESULTS_MD}")
 
 
 if __name__ == "__main__":

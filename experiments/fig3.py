@@ -118,7 +118,7 @@ def run_name(arm: str, seed: int) -> str:
 
 def load_game_demos(game: str, demos_dir: Path, config):
     from jaxpre.demos import format as demo_format
-    from jaxpre.envs import atari
+    from jaxpre.drivers.acer import check_atari_demos
     from jaxpre.errors import UserError
 
     path = demos_dir / f"{game}.npz"
@@ -128,11 +128,7 @@ def load_game_demos(game: str, demos_dir: Path, config):
             f"GAME={game}` (an ACER expert and 10 episodes), or leave {game} out of --games"
         )
     d = demo_format.load(path, segment_length=config.demo_len)
-    if d.frame_stack != 4 or not d.discrete:
-        raise UserError(f"{path}: ACER needs discrete Atari demos with frame_stack=4")
-    n_act = d.metadata.get("num_actions")
-    if n_act is not None and int(n_act) != atari.num_actions(config.game):
-        raise UserError(f"{path}: {n_act} actions, {game} has {atari.num_actions(config.game)}")
+    check_atari_demos(d, config, path)
     return path, d
 
 

@@ -540,3 +540,32 @@ def test_expert_terms_by_select_equal_the_cond(demos, step, monkeypatch):
     # gradient itself moves them by up to lr (7e-4)
     for a, b in zip(jax.tree.leaves(s1.params), jax.tree.leaves(s2.params), strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
+
+
+def test_atari_demos_are_checked_against_the_learner(capsys):
+    """Demonstrations of another action set are refused; ones whose expert was trained in
+    other env settings than the learner's are used with a warning naming the settings;
+    files from before experts recorded their settings are not compared."""
+    from jaxpre.errors import UserError
+
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 256, size=(5, 84, 84), dtype=np.uint8)]
+
+    def make(num_actions=4, settings=None):
+        extra = {} if settings is None else {"policy": {"extra": {"env_settings": settings}}}
+        return Demonstrations.from_episodes(
+            frames, [np.zeros(5, np.int32)], [np.zeros(5)], frame_stack=4,
+            num_actions=num_actions, env_id="breakout", extra=extra,
+        )  # fmt: skip
+
+    same = {k: getattr(TINY, k) for k in acer_driver.ENV_SETTINGS}
+    for d in (make(), make(settings=same)):
+        acer_driver.check_atari_demos(d, TINY, "d.npz")
+        assert capsys.readouterr().err == ""
+    other = {**same, "sticky": 0.0, "episodic_life": not TINY.episodic_life}
+    acer_driver.check_atari_demos(make(settings=other), TINY, "d.npz")
+    err = capsys.readouterr().err
+    assert "jaxpre: warning: d.npz" in err and "sticky=0.0 (here 0.25)" in err
+    assert f"episodic_life={not TINY.episodic_life!r}" in err and "noop_max" not in err
+    with pytest.raises(UserError, match="6 actions, breakout has 4"):
+        acer_driver.check_atari_demos(make(num_actions=6), TINY, "d.npz")

@@ -17,7 +17,7 @@ from jaxpre.agents.ddpg_config import CONFIG_PRESETS, PRESETS
 from jaxpre.agents.ddpg_methods import check_method_needs, method_values, with_method_flags
 from jaxpre.cli.args import _check_sets, apply_overrides, check_args
 from jaxpre.demos import format as demo_format
-from jaxpre.drivers.acer import save_acer_policy, train_acer
+from jaxpre.drivers.acer import check_atari_demos, save_acer_policy, train_acer
 from jaxpre.drivers.cacer import save_cacer_policy, train_cacer
 from jaxpre.drivers.ddpg import last_eval_return, save_ddpg_policy, train_ddpg
 from jaxpre.envs import atari
@@ -311,11 +311,7 @@ def train_acer_main(argv):
     d = None
     if a.demos:
         d = demo_format.load(a.demos, segment_length=config.demo_len)
-        if d.frame_stack != 4 or not d.discrete:
-            raise UserError(f"{a.demos}: ACER needs discrete Atari demos with frame_stack=4")
-        n_act = d.metadata.get("num_actions")
-        if n_act is not None and int(n_act) != atari.num_actions(config.game):
-            raise UserError(f"{a.demos}: {n_act} actions, {config.game} has a different set")
+        check_atari_demos(d, config, a.demos)
     run_dir = a.run_dir or f"runs/acer-{config.game}-s{a.seed}" + ("-demos" if d else "")
     carry, rows = train_acer(
         config,

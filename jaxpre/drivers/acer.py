@@ -6,6 +6,7 @@ policy (:func:`save_acer_policy`, :func:`load_acer_policy`, :func:`make_policy_f
 from __future__ import annotations
 
 import dataclasses
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -288,6 +289,34 @@ def save_acer_policy(path, params, config: ACERConfig, num_actions: int, extra=N
         hidden=[config.hidden],
         extra=extra,
     )
+
+
+def check_atari_demos(d, config: ACERConfig, path) -> None:
+    """Refuses demonstrations ACER cannot learn from (not discrete 4-frame Atari ones, or of
+    another action set than ``config.game``'s) and warns where the file records an expert
+    trained in other env settings than ``config``'s (sticky actions, life-loss terminals,
+    FIRE at reset, ...: the demonstrations then come from another MDP than the learner's).
+    Files from before policies recorded their settings are not compared."""
+    if d.frame_stack != 4 or not d.discrete:
+        raise UserError(f"{path}: ACER needs discrete Atari demos with frame_stack=4")
+    n_act = d.metadata.get("num_actions")
+    if n_act is not None and int(n_act) != atari.num_actions(config.game):
+        raise UserError(
+            f"{path}: {n_act} actions, {config.game} has {atari.num_actions(config.game)}"
+        )
+    policy = (d.metadata.get("extra") or {}).get("policy") or {}
+    recorded = (policy.get("extra") or {}).get("env_settings") or {}
+    other = {
+        k: (v, getattr(config, k))
+        for k, v in recorded.items()
+        if k in ENV_SETTINGS and v != getattr(config, k)
+    }
+    if other:
+        diff = ", ".join(f"{k}={v!r} (here {h!r})" for k, (v, h) in sorted(other.items()))
+        print(
+            f"jaxpre: warning: {path} was recorded by an expert trained with {diff}",
+            file=sys.stderr,
+        )
 
 
 def load_acer_policy(path):

@@ -165,15 +165,20 @@ def steps_to_target(steps, ret, target: float) -> float:
     return float(x[hit[0]]) if hit.size else float("inf")
 
 
-def final_return(steps, ret, fraction: float = FINAL_FRACTION) -> float:
-    """Mean of the evaluations at steps ``s >= (1 - fraction) * T``, T the last evaluated
-    step: the return over the last ``fraction`` of the run. NaN if never evaluated."""
+def _final_window(steps, ret, fraction: float) -> np.ndarray:
+    """The evaluations at steps ``s >= (1 - fraction) * T``, T the last evaluated step
+    (none if never evaluated)."""
     if not 0.0 <= fraction <= 1.0:
         raise ValueError(f"fraction must be in [0, 1], got {fraction}")
     x, y = _evaluated(steps, ret)
-    if x.size == 0:
-        return float("nan")
-    return float(np.mean(y[x >= (1.0 - fraction) * x[-1]]))
+    return y[x >= (1.0 - fraction) * x[-1]] if x.size else y
+
+
+def final_return(steps, ret, fraction: float = FINAL_FRACTION) -> float:
+    """Mean of the evaluations at steps ``s >= (1 - fraction) * T``, T the last evaluated
+    step: the return over the last ``fraction`` of the run. NaN if never evaluated."""
+    window = _final_window(steps, ret, fraction)
+    return float(np.mean(window)) if window.size else float("nan")
 
 
 # -------------------------------------------------------------------- seed batches
@@ -219,13 +224,12 @@ def efficiency_factor(steps, base, pre, fraction: float = FINAL_FRACTION) -> dic
     x, b = _curves(steps, base, "base")
     _, p = _curves(x, pre, "pre")
     mb, mp = mean_curve(b), mean_curve(p)
-    target = final_return(x, mb, fraction)
-    if not math.isfinite(target):
+    window = _final_window(x, mb, fraction)  # the baseline mean's final return's evaluations
+    if not window.size:
         raise ValueError("the baseline's mean curve has no evaluation where every seed has one")
     # a mean of equal floats can round above them (np.mean([0.1] * 3) > 0.1): capped at the
     # window's largest value, the target stays one the baseline's mean curve reaches
-    xe, ye = _evaluated(x, mb)
-    target = min(target, float(ye[xe >= (1.0 - fraction) * xe[-1]].max()))
+    target = min(float(np.mean(window)), float(window.max()))
     t_b = steps_to_target(x, mb, target)
     t_p = steps_to_target(x, mp, target)
     evaluated = x[np.isfinite(mp)]

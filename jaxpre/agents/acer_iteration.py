@@ -213,6 +213,7 @@ def _fused_rollout(config, net, step_fn, params, env: EnvCarry, key, t0):
         # the game's end (a life loss that leaves lives is a terminal, not an end)
         lost = atari.life_lost(term, lives, env.lives)
         done = (term | trunc) & ~lost
+        logged = done | late  # a game that ended here (or, late, before this step)
         ep_return = env.ep_return + jnp.where(valid, r, 0.0)
         ep_length = env.ep_length + valid.astype(jnp.int32)
         rec = dict(
@@ -223,7 +224,7 @@ def _fused_rollout(config, net, step_fn, params, env: EnvCarry, key, t0):
             discount=1.0 - term.astype(jnp.float32),
             valid=valid.astype(jnp.float32),
             mu=mu,
-            done=done | late,  # a game that ended here (or, late, before this step)
+            done=logged,
             ep_return=ep_return,
             ep_length=ep_length,
         )
@@ -235,8 +236,8 @@ def _fused_rollout(config, net, step_fn, params, env: EnvCarry, key, t0):
             lives=lives,
             frame=frame,
             continues=lost,
-            ep_return=jnp.where(done | late, 0.0, ep_return),
-            ep_length=jnp.where(done | late, 0, ep_length),
+            ep_return=jnp.where(logged, 0.0, ep_return),
+            ep_length=jnp.where(logged, 0, ep_length),
         )
         return env, rec
 

@@ -228,11 +228,12 @@ class HostAtari:
         self.ep_length += valid
         lost = life_lost(term, lives, self.lives)
         done = (term | trunc) & ~lost  # the game ends: ALE resets it on the next step
-        for i in np.flatnonzero(done | late):
+        logged = done | late  # a game that ended here (or, late, before this step)
+        for i in np.flatnonzero(logged):
             self.completed_returns.append(float(self.ep_return[i]))
             self.completed_lengths.append(int(self.ep_length[i]))
-        self.ep_return[done | late] = 0.0
-        self.ep_length[done | late] = 0
+        self.ep_return[logged] = 0.0
+        self.ep_length[logged] = 0
         self.valid = ~done
         self.first = ~valid  # the autoreset step returns the reset observation
         self.obs = obs

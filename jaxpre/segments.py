@@ -32,7 +32,8 @@ def _gather(arrays: dict, idx: jax.Array, frame_stack: int | None) -> tuple:
         return arrays["obs"][idx], action
     offsets = jnp.arange(frame_stack, dtype=jnp.int32) - (frame_stack - 1)  # oldest first
     rows = idx[..., None] + offsets  # [..., K]
-    valid = offsets + arrays["step"][idx][..., None] >= 0  # before the episode: zeros
+    # before the stack's start (the episode's, or a reset inside it): zeros
+    valid = offsets + arrays["stack_step"][idx][..., None] >= 0
     frames = arrays["obs"][jnp.maximum(rows, 0)]  # [..., K, H, W]
     valid = valid.reshape(valid.shape + (1,) * (frames.ndim - valid.ndim))
     return jnp.where(valid, frames, jnp.zeros((), frames.dtype)), action
@@ -72,7 +73,7 @@ class SegmentSampler:
     ``arrays`` passed in as a (pytree) argument.
     """
 
-    arrays: dict  # jnp arrays: obs, action, step, starts | ep_start, ep_len
+    arrays: dict  # jnp arrays: obs, action, stack_step, starts | ep_start, ep_len
     segment_length: int
     batch_size: int
     full_episode: bool
@@ -111,7 +112,7 @@ def make_segment_sampler(
     base = {
         "obs": jnp.asarray(demos.obs),
         "action": jnp.asarray(demos.action),
-        "step": jnp.asarray(demos.step, jnp.int32),
+        "stack_step": jnp.asarray(demos.stack_steps, jnp.int32),
     }
     if full_episode:
         demos.validate()

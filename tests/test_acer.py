@@ -121,28 +121,36 @@ def test_end_to_end_without_demos_xla_acting_and_resume(tmp_path):
     _finite(hist2)
 
 
-@pytest.mark.parametrize("episodic_life", [False, True])
-def test_xla_rollout_equals_host_rollout(episodic_life):
-    cfg = dataclasses.replace(TINY, episodic_life=episodic_life)
+@pytest.mark.parametrize(
+    "episodic_life,life_loss_reset", [(False, False), (True, False), (True, True)]
+)
+def test_xla_rollout_equals_host_rollout(episodic_life, life_loss_reset):
+    cfg = dataclasses.replace(TINY, episodic_life=episodic_life, life_loss_reset=life_loss_reset)
     fns = acer_iteration.make_fns(cfg, 4)
     state = acer.init(cfg, 4, jax.random.PRNGKey(0))
     key = jax.random.PRNGKey(3)
     env = atari.HostAtari(cfg.env_spec, seed=4)
     xenv, carry, step_fn = acer_iteration.init_env_carry(cfg, 4)
     fused = acer_iteration.make_fused_rollout(cfg, 4, step_fn)
-    invalid = continued = 0
+    invalid = continued = games = 0
     for it in range(14):
         r1 = acer_driver.host_rollout(env, fns.act, state.params, key, it * 5, 5)
         carry, r2, ep = fused(state.params, carry, key, it * 5)
         for f in r1._fields:
             np.testing.assert_array_equal(getattr(r1, f), np.asarray(getattr(r2, f)), f)
-        np.testing.assert_array_equal(np.asarray(carry.lives), env.lives)
+        for name in atari.Book._fields:
+            np.testing.assert_array_equal(
+                np.asarray(getattr(carry.book, name)), getattr(env.book, name)
+            )
         invalid += int((r1.valid == 0).sum())
+        games += int(np.asarray(ep["done"]).sum())
         # terminals the game went on from: a life loss, logged as no episode's end
         ended = np.asarray(ep["done"]).T  # [E, T]
         continued += int(((r1.discount == 0) & ~ended).sum())
     assert invalid > 0  # the comparison covered autoreset steps
     assert (continued > 0) == episodic_life
+    # forced steps after life losses: more invalid steps than autoreset steps (one a game)
+    assert (invalid > games + 2) == life_loss_reset
     env.close()
     del xenv
 
@@ -156,13 +164,13 @@ def test_xla_rollout_equals_host_rollout_when_a_life_is_lost_on_the_cap_frame():
     state = acer.init(cfg, 4, jax.random.PRNGKey(0))
     key, t = jax.random.PRNGKey(3), 5
     env = atari.HostAtari(cfg.env_spec, seed=4)
-    start, lost = int(env._frame[0]), None
+    start, lost = int(env.book.frame[0]), None
     for i in range(2_000):  # env 0's first life loss under this policy: its frame count
         a, _ = fns.act(state.params, env.obs, key, i)
         st, _ = env.step(np.asarray(a))
         if st.terminated[0]:
             assert env.valid[0] and env.lives[0] > 0  # a life lost, not the game
-            lost, cap = i, int(env._frame[0]) - start
+            lost, cap = i, int(env.book.frame[0]) - start
             break
     env.close()
     assert lost is not None
@@ -177,7 +185,7 @@ def test_xla_rollout_equals_host_rollout_when_a_life_is_lost_on_the_cap_frame():
         for f in r1._fields:
             np.testing.assert_array_equal(getattr(r1, f), np.asarray(getattr(r2, f)), f)
         for name in ("lives", "valid", "first"):
-            np.testing.assert_array_equal(np.asarray(getattr(carry, name)), getattr(env, name))
+            np.testing.assert_array_equal(np.asarray(getattr(carry.book, name)), getattr(env, name))
         returns, lengths = env.pop_completed()
         host_eps += sorted(zip(returns, lengths, strict=True))
         done = np.asarray(ep["done"])

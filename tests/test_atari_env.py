@@ -165,13 +165,13 @@ def test_a_life_lost_on_the_cap_frame_ends_the_game():
                            num_threads=1, episodic_life=True)  # fmt: skip
     actions = np.random.default_rng(0).integers(0, 4, size=(300, 1)).astype(np.int32)
     env = atari.HostAtari(spec, seed=2)
-    start, rewards = int(env._frame[0]), []
+    start, rewards = int(env.book.frame[0]), []
     for t, a in enumerate(actions):  # the first life loss: its step and frame count
         st, _ = env.step(a)
         rewards.append(float(st.reward[0]))
         if st.terminated[0]:
             assert env.lives[0] == 4 and env.valid[0]  # a life loss: the game goes on
-            lost_at, cap = t, int(env._frame[0]) - start  # frames since the no-op starts
+            lost_at, cap = t, int(env.book.frame[0]) - start  # frames since the no-op starts
             break
     env.close()
     env = atari.HostAtari(dataclasses.replace(spec, max_num_frames_per_episode=cap), seed=2)
@@ -292,3 +292,98 @@ def test_stack_frames_reference():
             src = t - 3 + j
             expect = frames[src] if src >= start else np.zeros((2, 2), np.uint8)
             np.testing.assert_array_equal(out[k, j], expect)
+
+
+def _baselines_reference(spec, steps, seed, policy_seed=0):
+    """A slow, plain reading of baselines' reset after a life loss over the raw ALE env
+    (life-loss terminals, no forced steps of its own): per env a queue of forced actions
+    (a no-op, then FIRE and 2 for Breakout) after each life loss, and the agent's view of
+    the frame stack kept as a list: reset to [0, 0, 0, f] when the forced steps end (the
+    runner's zeroing at a done), else shifted by one frame. Returns per-step records."""
+    plain = dataclasses.replace(spec, life_loss_reset=False)
+    env = atari.make_vector_env(plain)
+    obs, info = env.reset(seed=seed)
+    rng = np.random.default_rng(policy_seed)
+    n_act = int(env.single_action_space.n)
+    queue = [[] for _ in range(spec.num_envs)]
+    view = [list(obs[i]) for i in range(spec.num_envs)]
+    lives = list(info["lives"])
+    autoreset = [False] * spec.num_envs
+    ret, out = [0.0] * spec.num_envs, dict(obs=[], valid=[], reward=[], returns=[], forced=0)
+    for _ in range(steps):
+        agent = rng.integers(0, n_act, size=spec.num_envs).astype(np.int32)
+        taken, forced = agent.copy(), [False] * spec.num_envs
+        for i in range(spec.num_envs):
+            if queue[i]:
+                taken[i], forced[i] = queue[i].pop(0), True
+        o, r, term, trunc, info = env.step(taken)
+        valid = []
+        for i in range(spec.num_envs):
+            if autoreset[i]:  # ALE's autoreset step: the reset obs, no transition
+                view[i], autoreset[i], queue[i] = list(o[i]), False, []
+                lives[i] = info["lives"][i]
+                valid.append(False)
+                continue
+            ret[i] += float(r[i])
+            lost = bool(term[i]) and 0 < info["lives"][i] < lives[i]
+            lives[i] = info["lives"][i]
+            if (term[i] or trunc[i]) and not lost:  # the game ends
+                out["returns"].append(ret[i])
+                ret[i], autoreset[i], queue[i] = 0.0, True, []
+            if lost:
+                queue[i] = list(atari.life_loss_reset_actions(spec.game))
+            if forced[i] and not queue[i] and not autoreset[i]:
+                view[i] = [np.zeros_like(o[i, -1])] * 3 + [o[i, -1]]
+            else:
+                view[i] = view[i][1:] + [o[i, -1]]
+            valid.append(not forced[i])
+            out["forced"] += forced[i]
+        out["obs"].append(np.stack([np.stack(v) for v in view]))
+        out["valid"].append(valid)
+        out["reward"].append(r.astype(np.float32))
+    env.close()
+    return out
+
+
+def test_life_loss_reset_matches_a_plain_reference():
+    """life_loss_reset (the 'authors' preset): after each life loss the env steps a no-op,
+    FIRE and 2 in place of the agent's actions, as invalid steps, and the agent's stacks
+    restart from the frame after them; games' returns include those steps' rewards."""
+    spec = atari.AtariSpec("breakout", num_envs=2, repeat_action_probability=0.0,
+                           num_threads=1, episodic_life=True, use_fire_reset=True,
+                           life_loss_reset=True)  # fmt: skip
+    ref = _baselines_reference(spec, 500, seed=3)
+    env = atari.HostAtari(spec, seed=3)
+    rng = np.random.default_rng(0)
+    restarts = 0
+    for t in range(500):
+        a = rng.integers(0, env.num_actions, size=spec.num_envs).astype(np.int32)
+        st, valid = env.step(a)
+        np.testing.assert_array_equal(st.obs, ref["obs"][t], f"step {t}")
+        np.testing.assert_array_equal(env.obs, ref["obs"][t])
+        np.testing.assert_array_equal(valid, ref["valid"][t], f"step {t}")
+        np.testing.assert_array_equal(st.reward, ref["reward"][t])
+        restarts += int((env.first & env.real).sum())  # a stack restarted inside a game
+    returns, _ = env.pop_completed()
+    env.close()
+    assert returns == ref["returns"] and len(returns) >= 1  # a game ended in the comparison
+    assert ref["forced"] >= 3 * 2 and restarts >= 2  # and life losses were reset
+
+
+def test_life_loss_reset_settings():
+    assert atari.life_loss_reset_actions("breakout") == (0, 1, 2)
+    assert atari.life_loss_reset_actions("crazyclimber") == (0,)  # no FIRE: the no-op only
+    with pytest.raises(ValueError, match="needs episodic_life"):
+        atari.AtariSpec("breakout", life_loss_reset=True)
+    from jaxpre.agents import acer
+
+    assert acer.AUTHORS_PRESETS["breakout"][0].env_spec.life_loss_reset
+    assert not acer.PRESETS["breakout"][0].env_spec.life_loss_reset
+
+
+def test_mask_stack_keeps_the_frames_since_the_start():
+    obs = np.arange(1, 2 * 4 * 2 + 1, dtype=np.uint8).reshape(2, 4, 2)
+    out = atari.mask_stack(np, obs, np.array([0, 2]))
+    np.testing.assert_array_equal(out[0], [[0, 0], [0, 0], [0, 0], obs[0, 3]])
+    np.testing.assert_array_equal(out[1], [[0, 0], obs[1, 1], obs[1, 2], obs[1, 3]])
+    np.testing.assert_array_equal(atari.mask_stack(np, obs, np.array([3, 9])), obs)

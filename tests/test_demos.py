@@ -378,17 +378,20 @@ def test_sampler_is_jittable_pure_and_on_device():
     assert v.obs.shape == (3, 16, 2, 3)
 
 
-@pytest.mark.parametrize("full", [False, True])
-def test_frame_stack_matches_naive_reference(full):
+@pytest.mark.parametrize("full,restart", [(False, False), (True, False), (False, True)])
+def test_frame_stack_matches_naive_reference(full, restart):
     rng = np.random.default_rng(5)
     lengths = [4, 2, 6]
     frames = [rng.integers(1, 256, (n, 6, 5), dtype=np.uint8) for n in lengths]
+    # restart: the last episode's stack restarts at its step 3 (a life-loss reset)
+    stack_step = [np.arange(4), np.arange(2), np.array([0, 1, 2, 0, 1, 2])] if restart else None
     d = Demonstrations.from_episodes(
         frames,
         [rng.integers(0, 3, n).astype(np.int32) for n in lengths],
         [np.zeros(n) for n in lengths],
         frame_stack=4,
         num_actions=3,
+        stack_step=stack_step,
     )
     s = segments.make_segment_sampler(d, None if full else 2, 64, full_episode=full)
     key = jax.random.key(6)
@@ -396,9 +399,12 @@ def test_frame_stack_matches_naive_reference(full):
     idx = np.asarray(s.indices(key)[0])
     L = 6 if full else 2
     assert seg.obs.shape == (64, L, 4, 6, 5) and seg.obs.dtype == jnp.uint8
-    ref = naive_stack(d.obs, d.step, idx.reshape(-1), 4).reshape(64, L, 4, 6, 5)
+    ref = naive_stack(d.obs, d.stack_steps, idx.reshape(-1), 4).reshape(64, L, 4, 6, 5)
     np.testing.assert_array_equal(np.asarray(seg.obs), ref)
     np.testing.assert_array_equal(np.asarray(seg.action), d.action[idx])
+    if restart:
+        assert (idx == 9).any()  # the restart row was drawn: its stack holds it alone
+        np.testing.assert_array_equal(np.asarray(seg.obs)[idx == 9][0, :3], 0)
     t0 = d.step[idx] == 0  # at an episode's first step, the 3 older frames are zeros
     assert t0.any()
     assert np.all(np.asarray(seg.obs)[t0][:, :3] == 0)
@@ -552,6 +558,28 @@ class FakeHostAtari:
         return self.Step(self.obs.copy(), reward, term, trunc), valid
 
 
+def test_stack_step_is_checked(tmp_path):
+    rng = np.random.default_rng(0)
+    kw = dict(frame_stack=4, num_actions=3)
+    eps = (
+        [rng.integers(1, 256, (5, 6, 5), dtype=np.uint8)],
+        [np.zeros(5, np.int32)],
+        [np.zeros(5)],
+    )
+    ok = Demonstrations.from_episodes(*eps, stack_step=[np.array([0, 1, 0, 1, 2])], **kw)
+    back = D.load(ok.save(tmp_path / "d.npz"))
+    np.testing.assert_array_equal(back.stack_step, [0, 1, 0, 1, 2])
+    assert (
+        D.load(Demonstrations.from_episodes(*eps, **kw).save(tmp_path / "e.npz")).stack_step is None
+    )
+    for bad in ([1, 2, 3, 4, 5], [0, 1, 3, 4, 5], [0, 1, 2, 3]):
+        with pytest.raises(DemoError, match="stack_step"):
+            Demonstrations.from_episodes(*eps, stack_step=[np.array(bad)], **kw)
+    flat = ([np.zeros((5, 3), np.float32)], [np.zeros((5, 2), np.float32)], [np.zeros(5)])
+    with pytest.raises(DemoError, match="frame-stacked"):
+        Demonstrations.from_episodes(*flat, stack_step=[np.arange(5)])
+
+
 def test_collect_host_atari_rebuilds_the_stacks_the_env_gave():
     env = FakeHostAtari()
     policy = lambda obs: obs.reshape(len(obs), -1).astype(int).sum(1) % 3
@@ -579,11 +607,16 @@ def test_collect_host_atari_rebuilds_the_stacks_the_env_gave():
     np.testing.assert_array_equal(np.flatnonzero(done), np.cumsum(d.episode_lengths) - 1)
 
 
-def test_collect_host_real_ale_matches_env_stacks():
-    """Real ale-py Breakout, one env: the rebuilt stacks equal what the env returned."""
+@pytest.mark.parametrize("life_loss_reset", [False, True])
+def test_collect_host_real_ale_matches_env_stacks(life_loss_reset, tmp_path):
+    """Real ale-py Breakout, one env: the rebuilt stacks equal what the env returned, also
+    where the life-loss reset restarts them inside a game (the file's stack_step); the
+    stored returns are the games' the env logged."""
     pytest.importorskip("ale_py")
     atari = pytest.importorskip("jaxpre.envs.atari")
-    env = atari.HostAtari(atari.AtariSpec(game="breakout", num_envs=1), seed=0)
+    spec = atari.AtariSpec(game="breakout", num_envs=1, episodic_life=life_loss_reset,
+                           life_loss_reset=life_loss_reset)  # fmt: skip
+    env = atari.HostAtari(spec, seed=0)
     assert np.all(env.obs[:, :3] == 0)  # ale-py at reset: 3 zero frames, oldest first
     seen, real_step = [], env.step
 
@@ -597,11 +630,17 @@ def test_collect_host_real_ale_matches_env_stacks():
     env.step = logged_step
     rng = np.random.default_rng(0)
     d = C.collect_host(env, lambda o: rng.integers(0, env.num_actions, len(o)), 2)
+    games, _ = env.pop_completed()
     env.close()
+    d = D.load(d.save(tmp_path / "d.npz"))  # stack_step survives the file
     stacked = segments._gather(
         segments.make_segment_sampler(d, 1, 1).arrays, jnp.arange(d.num_steps), 4
     )[0]
     np.testing.assert_array_equal(np.asarray(stacked), np.stack(seen))
+    np.testing.assert_allclose(d.returns, games[:2])
+    restarts = int(((d.stack_steps == 0) & (d.step > 0)).sum())
+    assert (d.stack_step is not None) == life_loss_reset
+    assert (restarts >= 4) == life_loss_reset  # Breakout: 5 lives a game
 
 
 def test_collect_host_with_life_loss_terminals_stores_whole_games():

@@ -166,6 +166,9 @@ class ACERConfig:
     noop_max: int = 30
     episodic_life: bool = False
     use_fire_reset: bool = False
+    # baselines' reset after a life loss (no-op, FIRE, 2; frame stack zeroed); needs
+    # episodic_life (jaxpre.envs.atari, module doc)
+    life_loss_reset: bool = False
     env_threads: int = 0
     # act through ALE's .xla() in a jitted scan (measured a little faster than the host loop
     # on CPU); falls back to the host loop where the ALE has no FFI target for the backend
@@ -189,6 +192,8 @@ class ACERConfig:
                 f"ACERConfig.trust_region_on must be one of {losses.TRUST_REGION_ON}, "
                 f"got {self.trust_region_on!r}"
             )
+        if self.life_loss_reset and not self.episodic_life:
+            raise ConfigError("ACERConfig.life_loss_reset=True needs episodic_life=True")
         if self.replay_frames_per_env < self.rollout_len + 8:
             raise ConfigError(
                 f"replay_frames_per_env ({self.replay_frames_per_env}) must be at least "
@@ -205,6 +210,7 @@ class ACERConfig:
             noop_max=self.noop_max,
             episodic_life=self.episodic_life,
             use_fire_reset=self.use_fire_reset,
+            life_loss_reset=self.life_loss_reset,
             num_threads=self.env_threads,
         )
 
@@ -270,6 +276,10 @@ AUTHORS = dict(
     sticky=0.0,  # *NoFrameskip-v4 (run_atari.py:43): no sticky actions
     episodic_life=True,  # wrap_deepmind(episode_life=True), atari_wrappers.py:190,193
     use_fire_reset=True,  # atari_wrappers.py:195
+    # after a life loss the vector env resets the wrappers (EpisodicLifeEnv._reset: a no-op,
+    # atari_wrappers.py:73-84; FireResetEnv._reset: actions 1 and 2, :40-48) and the runner
+    # zeroes the frame stack at the done (acer_simple.py:355-359, update_obs)
+    life_loss_reset=True,
     # gym's TimeLimit on the *NoFrameskip-v4 ids: 4 x 100,000 raw frames (a done there, so a
     # terminal; here a truncation, bootstrapped)
     max_episode_frames=400_000,

@@ -174,78 +174,53 @@ def iteration(
 class EnvCarry:
     handle: chex.Array  # uint8 [8], ALE's FFI handle
     obs: chex.Array  # uint8 [E, 4, 84, 84]
-    first: chex.Array  # bool [E]
-    valid: chex.Array  # bool [E], whether the next step is a real transition
-    lives: chex.Array  # int32 [E], after the last step (life losses: atari.life_lost)
-    frame: chex.Array  # int32 [E], ALE's episode frame number after the last step
-    continues: chex.Array  # bool [E], the last step lost a life and the game goes on
-    ep_return: chex.Array  # float32 [E], raw
-    ep_length: chex.Array  # int32 [E]
+    book: atari.Book  # the per-env bookkeeping, as HostAtari's (jax arrays)
+    reset_actions: tuple = struct.field(pytree_node=False, default=())
 
 
 def init_env_carry(config: ACERConfig, seed: int):
     """Starts the ALE for fused acting. Returns (env, EnvCarry, step_fn); keep ``env`` alive."""
-    env, handle, obs, info, step_fn = atari.make_xla_env(config.env_spec, seed=seed)
-    e = config.num_envs
+    spec = config.env_spec
+    env, handle, obs, info, step_fn = atari.make_xla_env(spec, seed=seed)
     carry = EnvCarry(
         handle=handle,
         obs=jnp.asarray(obs),
-        first=jnp.ones((e,), bool),
-        valid=jnp.ones((e,), bool),
-        lives=jnp.asarray(info["lives"], jnp.int32),
-        frame=jnp.asarray(info["episode_frame_number"], jnp.int32),
-        continues=jnp.zeros((e,), bool),
-        ep_return=jnp.zeros((e,), jnp.float32),
-        ep_length=jnp.zeros((e,), jnp.int32),
+        book=atari.init_book(jnp, info["lives"], info["episode_frame_number"]),
+        reset_actions=atari.life_loss_reset_actions(spec.game) if spec.life_loss_reset else (),
     )
     return env, carry, step_fn
 
 
 def _fused_rollout(config, net, step_fn, params, env: EnvCarry, key, t0):
+    n_reset = len(env.reset_actions)
+
     def body(env, i):
         action, mu = act(net, params, env.obs, jax.random.fold_in(key, t0 + i))
-        handle, (obs, r, term, trunc, info) = step_fn(env.handle, action)
+        taken = atari.forced_actions(jnp, env.book, action, env.reset_actions)
+        handle, (obs, r, term, trunc, info) = step_fn(env.handle, taken)
         r = r.astype(jnp.float32)
-        lives = info["lives"].astype(jnp.int32)
-        frame = info["episode_frame_number"].astype(jnp.int32)
-        late = atari.reset_after_life_loss(env.continues, frame, env.frame)
-        valid = env.valid & ~late  # an autoreset step after all: its game ended before it
-        # the game's end (a life loss that leaves lives is a terminal, not an end)
-        lost = atari.life_lost(term, lives, env.lives)
-        done = (term | trunc) & ~lost
-        logged = done | late  # a game that ended here (or, late, before this step)
-        ep_return = env.ep_return + jnp.where(valid, r, 0.0)
-        ep_length = env.ep_length + valid.astype(jnp.int32)
+        book, out = atari.book_step(
+            jnp, env.book, obs, r, term, trunc, info["lives"], info["episode_frame_number"], n_reset
+        )
         rec = dict(
             obs=env.obs,
-            first=env.first,
+            first=env.book.first,
             action=action,
             reward=atari.clip_reward(r),
             discount=1.0 - term.astype(jnp.float32),
-            valid=valid.astype(jnp.float32),
+            valid=out.valid.astype(jnp.float32),
             mu=mu,
-            done=logged,
-            ep_return=ep_return,
-            ep_length=ep_length,
+            done=out.logged,
+            ep_return=out.ep_return,
+            ep_length=out.ep_length,
         )
-        env = EnvCarry(
-            handle=handle,
-            obs=obs,
-            first=~valid,
-            valid=~done,
-            lives=lives,
-            frame=frame,
-            continues=lost,
-            ep_return=jnp.where(logged, 0.0, ep_return),
-            ep_length=jnp.where(logged, 0, ep_length),
-        )
-        return env, rec
+        return env.replace(handle=handle, obs=out.obs, book=book), rec
 
     env, rec = jax.lax.scan(body, env, jnp.arange(config.rollout_len))
     sw = lambda x: jnp.swapaxes(x, 0, 1)  # [T, E] -> [E, T]
     rollout = Rollout(
         obs=jnp.concatenate([sw(rec["obs"]), env.obs[:, None]], 1),
-        first=jnp.concatenate([sw(rec["first"]), env.first[:, None]], 1),
+        first=jnp.concatenate([sw(rec["first"]), env.book.first[:, None]], 1),
         action=sw(rec["action"]),
         reward=sw(rec["reward"]),
         discount=sw(rec["discount"]),

@@ -111,8 +111,9 @@ def collect(
 
 def _empty_episode() -> dict[str, list]:
     """An episode being recorded by ``collect_host``: newest frames, actions, rewards,
-    terminated and truncated flags."""
-    return {"o": [], "a": [], "r": [], "te": [], "tr": []}
+    terminated and truncated flags, the steps since each row's stack started, and the
+    rewards of forced steps (not rows, but part of the game's return)."""
+    return {"o": [], "a": [], "r": [], "te": [], "tr": [], "age": [], "forced_r": 0.0}
 
 
 def collect_host(
@@ -143,7 +144,10 @@ def collect_host(
     An episode ends where the env's next step is its autoreset step (``env.valid`` False
     after the step, when the env has it; else at ``terminated | truncated``): with
     life-loss terminals (``episodic_life=True``) an episode is a whole game, and its
-    ``terminated`` flag is set at the game's end only.
+    ``terminated`` flag is set at the game's end only. With ``life_loss_reset`` the forced
+    steps after a life loss (``valid`` False but ``env.real`` True) are no rows: the expert
+    did not choose them; their rewards count in the episode's return, and the rows after
+    them restart their stacks (the file's ``stack_step``), as the policy saw them.
     """
     if num_episodes < 1:
         raise DemoError(f"num_episodes must be >= 1, got {num_episodes}")
@@ -163,13 +167,24 @@ def collect_host(
                 f"max_steps={max_steps}"
             )
         actions = np.asarray(policy_fn(obs)).astype(np.int32).reshape(num_envs)
+        age = np.array(getattr(env, "age", np.zeros(num_envs, np.int32)))  # of ``obs``
         out, valid = env.step(actions)
         valid = np.asarray(valid, bool)
+        real = np.asarray(getattr(env, "real", valid), bool)  # False: the autoreset step
         term, trunc = np.asarray(out.terminated, bool), np.asarray(out.truncated, bool)
         ends = ~np.asarray(env.valid, bool) if hasattr(env, "valid") else term | trunc
         term, trunc = term & ends, trunc & ends  # a life loss the game goes on from: no end
         reward = np.asarray(out.reward, np.float32)
         for i in range(num_envs):
+            if real[i] and not valid[i]:  # a forced step of the life-loss reset: no row
+                c = cur[i]
+                if recording[i] and c["o"]:
+                    c["forced_r"] += float(reward[i])
+                    if term[i] or trunc[i]:  # the game ended on it: at the last row
+                        c["te"][-1], c["tr"][-1] = bool(term[i]), bool(trunc[i])
+                        per_env[i].append(c)
+                        cur[i] = _empty_episode()
+                continue
             if not valid[i]:  # autoreset step: the new obs is a reset observation
                 if recording[i] and cur[i]["o"]:
                     # a game read as going on (a life lost on the episode cap's frame) that
@@ -187,6 +202,7 @@ def collect_host(
             c["r"].append(reward[i])
             c["te"].append(term[i])
             c["tr"].append(trunc[i])
+            c["age"].append(int(age[i]))
             if term[i] or trunc[i]:
                 per_env[i].append(c)
                 cur[i] = _empty_episode()
@@ -194,6 +210,7 @@ def collect_host(
         steps += 1
     done_eps = [per_env[i][j] for j in range(max(want)) for i in range(num_envs) if j < want[i]]
     spec = getattr(env, "spec", None)
+    restarts = bool(getattr(env, "reset_actions", ()))  # stacks restart inside episodes
     info = {"collection": {"num_envs": int(num_envs), "env_steps": int(steps)}}
     info.update(extra or {})
     return Demonstrations.from_episodes(
@@ -207,5 +224,7 @@ def collect_host(
         policy_source=policy_source,
         frame_stack=int(frame_stack),
         num_actions=int(env.num_actions),
+        returns=[float(np.sum(c["r"], dtype=np.float64)) + c["forced_r"] for c in done_eps],
         extra=info,
+        stack_step=[np.asarray(c["age"], np.int32) for c in done_eps] if restarts else None,
     )

@@ -14,13 +14,22 @@ order, each one contiguous):
     step           [N] int32         time step inside the episode, 0..len-1
     metadata_json  [M] uint8         UTF-8 JSON object (``json.loads(bytes(arr))``)
 
+and, optionally (frame-stacked files only):
+
+    stack_step     [N] int32         steps since the frame stack last started (0 at each
+                                     episode's first step, and where the stack was zeroed
+                                     inside an episode, as after baselines' life-loss
+                                     reset: ``AtariSpec.life_loss_reset``); absent, it is
+                                     ``step``
+
 The metadata holds ``format`` ("jaxpre.demos"), ``format_version``, ``env_id``,
 ``backend``, ``obs_shape``/``obs_dtype`` (one stored row), ``action_shape``/
 ``action_dtype``, ``discrete``, ``num_actions``, ``action_low``/``action_high``,
 ``frame_stack`` (null, or K: rows are single frames and a sample's obs is the K most
 recent frames, oldest first, zeros before the episode's first frame, as ale-py's vector
-env gives at reset), ``num_episodes``, ``num_steps``, ``episode_lengths``, ``returns``
-(``mean``, ``std``, ``all``), ``policy_source``, ``git_revision``, ``created``, ``extra``.
+env gives at reset, or before the row where ``stack_step`` is 0), ``num_episodes``,
+``num_steps``, ``episode_lengths``, ``returns`` (``mean``, ``std``, ``all``),
+``policy_source``, ``git_revision``, ``created``, ``extra``.
 
 Files are written atomically (temporary file in the same directory, fsync, os.replace).
 """
@@ -53,6 +62,7 @@ __all__ = [
 FORMAT = "jaxpre.demos"
 FORMAT_VERSION = 1
 _ARRAY_KEYS = ("obs", "action", "reward", "terminated", "truncated", "episode", "step")
+_OPTIONAL_KEYS = ("stack_step",)
 _BOUND_TOL = 1e-5
 _REQUIRED_META = (
     "obs_shape",
@@ -87,6 +97,7 @@ class Demonstrations:
     episode: np.ndarray
     step: np.ndarray
     metadata: dict
+    stack_step: np.ndarray | None = None  # see the module doc; None: ``step``
 
     # ---- derived quantities ----------------------------------------------------------
     @property
@@ -111,6 +122,11 @@ class Demonstrations:
     @property
     def frame_stack(self) -> int | None:
         return self.metadata.get("frame_stack")
+
+    @property
+    def stack_steps(self) -> np.ndarray:
+        """Steps since each row's frame stack started (``stack_step``, else ``step``)."""
+        return self.step if self.stack_step is None else self.stack_step
 
     @property
     def discrete(self) -> bool:
@@ -145,8 +161,12 @@ class Demonstrations:
         action_high: float | Sequence[float] | None = None,
         returns: Sequence[float] | None = None,
         extra: dict | None = None,
+        stack_step: Sequence[np.ndarray] | None = None,
     ) -> Demonstrations:
         """Concatenate per-episode arrays (lists of length E) into one Demonstrations.
+
+        ``stack_step`` (frame-stacked files only): per episode, the steps since each row's
+        frame stack started; None where every stack starts with its episode.
 
         ``terminated``/``truncated`` default to "truncated at the last step". With
         ``frame_stack=K``, ``obs`` may be given already stacked ([T, K, ...]; only the
@@ -231,6 +251,9 @@ class Demonstrations:
             episode=cat(ep_list, np.int32),
             step=cat(st_list, np.int32),
             metadata=metadata,
+            stack_step=None
+            if stack_step is None
+            else cat([np.asarray(x).reshape(-1) for x in stack_step], np.int32),
         )
         demos.validate()
         return demos
@@ -270,7 +293,8 @@ class Demonstrations:
         self.validate()
         path = os.fspath(path)
         meta = json.dumps(self.metadata, sort_keys=True).encode("utf-8")
-        arrays = {k: np.ascontiguousarray(getattr(self, k)) for k in _ARRAY_KEYS}
+        keys = _ARRAY_KEYS + tuple(k for k in _OPTIONAL_KEYS if getattr(self, k) is not None)
+        arrays = {k: np.ascontiguousarray(getattr(self, k)) for k in keys}
         arrays["metadata_json"] = np.frombuffer(meta, np.uint8)
         atomic_write(path, lambda f: (np.savez_compressed if compress else np.savez)(f, **arrays))
         return path
@@ -437,6 +461,8 @@ def _validate(
             f"episode {int(ep[bad])} has a terminated/truncated flag at step "
             f"{int(d.step[bad])}, before its last step"
         )
+    if d.stack_step is not None:
+        _validate_stack_step(d, ep)
     if len(m.get("returns", {}).get("all", [])) != lengths.shape[0]:
         raise DemoError("metadata returns.all must have one entry per episode")
 
@@ -515,6 +541,24 @@ def _validate(
             )
 
 
+def _validate_stack_step(d: Demonstrations, ep: np.ndarray) -> None:
+    s = d.stack_step
+    if not isinstance(s, np.ndarray) or s.shape != d.step.shape:
+        raise DemoError(f"stack_step must be an array of shape {d.step.shape}")
+    if not d.frame_stack:
+        raise DemoError("stack_step is for frame-stacked demonstrations (frame_stack set)")
+    s = s.astype(np.int64)
+    prev = np.concatenate([[-1], s[:-1]])
+    ok = (s == 0) | ((s == prev + 1) & (d.step > 0))  # restarts at 0 or counts on
+    ok &= (d.step > 0) | (s == 0)  # every episode starts its stack
+    if not np.all(ok):
+        bad = int(np.argmax(~ok))
+        raise DemoError(
+            f"stack_step must be 0 at each episode's first step and then either count on by "
+            f"one or restart at 0 (first bad row {bad}, episode {int(ep[bad])})"
+        )
+
+
 def load(
     path: str | os.PathLike,
     env: Any = None,
@@ -543,7 +587,7 @@ def load(
                 raise DemoError(
                     f"{path} is not a jaxpre demonstration file (missing {', '.join(missing)})"
                 )
-            arrays = {k: z[k] for k in _ARRAY_KEYS}
+            arrays = {k: z[k] for k in _ARRAY_KEYS + _OPTIONAL_KEYS if k in z.files}
             meta_raw = z["metadata_json"]
         metadata = json.loads(meta_raw.tobytes().decode("utf-8"))
     except DemoError:

@@ -8,6 +8,7 @@ import json
 import numpy as np
 
 from jaxpre.demos.format import Demonstrations
+from jaxpre.errors import DemoError
 
 _MINARI_TAG = "jaxpre-metadata-json:"
 
@@ -35,6 +36,11 @@ def to_minari(demos: Demonstrations, dataset_id: str):
     from minari.data_collector.episode_buffer import EpisodeBuffer
 
     demos.validate()
+    if demos.stack_step is not None:
+        raise DemoError(
+            "to_minari: these demonstrations zero their frame stacks inside episodes "
+            "(stack_step, recorded with life_loss_reset), which a Minari dataset cannot carry"
+        )
     row = demos.obs.shape[1:]
     if demos.obs.dtype == np.uint8:
         obs_space = gym.spaces.Box(0, 255, row, np.uint8)

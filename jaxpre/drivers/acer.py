@@ -270,7 +270,14 @@ def make_policy_fn(config: ACERConfig, params, num_actions: int, seed: int = 0):
 
 # the env settings a policy was trained in; saved with it, so that demonstrations are
 # recorded in the same env (a policy file without them was trained with the defaults)
-ENV_SETTINGS = ("sticky", "max_episode_frames", "noop_max", "episodic_life", "use_fire_reset")
+ENV_SETTINGS = (
+    "sticky",
+    "max_episode_frames",
+    "noop_max",
+    "episodic_life",
+    "use_fire_reset",
+    "life_loss_reset",
+)
 
 
 def save_acer_policy(path, params, config: ACERConfig, num_actions: int, extra=None):

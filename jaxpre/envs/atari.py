@@ -32,10 +32,18 @@ Deviations from the DeepMind (Mnih et al. 2015) recipe, on purpose:
   (``terminated``, not ``truncated``, and the episode is over). That reset is seen on the
   next step, whose episode frame number does not grow: the step is then the ignored
   autoreset step, and the game that ended before it is logged there
-  (:func:`reset_after_life_loss`). Episode returns and lengths are whole games'. What
-  baselines does after a life loss is not reproduced: its vector env resets the wrappers,
-  which step a no-op, then actions 1 (FIRE) and 2, and the authors' runner zeroes the frame
-  stack at every done; here the agent acts from the next frame and the stack runs on.
+  (:func:`reset_after_life_loss`). Episode returns and lengths are whole games'.
+  ``life_loss_reset=True`` (with ``episodic_life``) adds what OpenAI baselines does after
+  a life loss, where its vector env resets the wrappers: ``EpisodicLifeEnv`` steps a no-op,
+  ``FireResetEnv`` (games whose action 1 is FIRE) then actions 1 and 2, and the authors'
+  runner zeroes the frame stack at every done. Here those steps are forced on the next
+  steps of that env (:func:`forced_actions`; the agent's actions there are overridden, and
+  the steps are not transitions: ``valid`` False), and the frames before the first
+  observation after them are zeroed in every stack until they leave it
+  (:func:`mask_stack`), so the agent sees ``[0, 0, 0, f]``, then ``[0, 0, f, f']``, ...
+  as under baselines. Their rewards count in the game's return (baselines' Monitor sits
+  below the wrappers) but not for the learner; they take env steps from the rollout, 1 or
+  3 per life lost, which baselines' hidden reset does not.
 * sticky actions replace the 30 no-op starts as the main source of stochasticity, but the
   no-op starts are kept as well, as the issue asks.
 
@@ -108,12 +116,17 @@ class AtariSpec:
     frameskip: int = 4
     episodic_life: bool = False
     use_fire_reset: bool = False
+    life_loss_reset: bool = False  # baselines' reset after a life loss: see the module doc
     num_threads: int = 0
 
     def __post_init__(self):
         rom_name(self.game)  # validates early, with the clear error
         if self.num_envs < 1:
             raise ConfigError(f"num_envs must be >= 1, got {self.num_envs}")
+        if self.life_loss_reset and not self.episodic_life:
+            raise ConfigError(
+                "life_loss_reset=True needs episodic_life=True (it acts after life-loss terminals)"
+            )
 
 
 def make_vector_env(spec: AtariSpec):
@@ -142,15 +155,36 @@ def make_vector_env(spec: AtariSpec):
     )
 
 
-def num_actions(game: str) -> int:
-    """Size of the minimal action set of ``game``."""
+def minimal_action_set(game: str) -> list:
+    """``game``'s minimal action set (ale-py ``Action`` values), the env's action order."""
     import ale_py
     from ale_py import roms
 
     ale = ale_py.ALEInterface()
     ale.setLoggerMode(ale_py.LoggerMode.Error)
     ale.loadROM(roms.get_rom_path(rom_name(game)))
-    return len(ale.getMinimalActionSet())
+    return list(ale.getMinimalActionSet())
+
+
+def num_actions(game: str) -> int:
+    """Size of the minimal action set of ``game``."""
+    return len(minimal_action_set(game))
+
+
+def life_loss_reset_actions(game: str) -> tuple[int, ...]:
+    """The actions baselines' wrappers step after a life loss (indices into the minimal
+    action set): a no-op (``EpisodicLifeEnv.reset``), then 1 (FIRE) and 2 where the game has
+    FIRE (``FireResetEnv.reset``, which asserts that FIRE is action 1 of at least 3)."""
+    from ale_py import Action
+
+    acts = minimal_action_set(game)
+    if Action.FIRE not in acts:
+        return (0,)
+    if acts.index(Action.FIRE) != 1 or len(acts) < 3:
+        raise ConfigError(
+            f"{game}: FIRE is not action 1 of 3 or more; baselines' FireResetEnv refuses it"
+        )
+    return (0, 1, 2)
 
 
 def clip_reward(r):
@@ -166,6 +200,106 @@ def life_lost(terminated, lives, prev_lives):
     ``episodic_life=True`` envs have such steps: elsewhere ``terminated`` is the game's end.
     """
     return terminated & (lives < prev_lives) & (lives > 0)
+
+
+class Book(NamedTuple):
+    """Per-env bookkeeping between two vector steps: numpy arrays in :class:`HostAtari`,
+    jax arrays in ACER's fused rollout; both step it with :func:`book_step`. All [E]."""
+
+    valid: Any  # bool: the next step is not ALE's autoreset step
+    first: Any  # bool: the current obs starts a frame stack (a reset, or a life-loss reset)
+    age: Any  # int32: steps since that start (for mask_stack)
+    pending: Any  # int32: forced steps still to take (life_loss_reset)
+    lives: Any  # int32: lives after the last step (life_lost)
+    frame: Any  # int32: ALE's episode frame number after the last step
+    continues: Any  # bool: the last step lost a life and the game goes on
+    ep_return: Any  # float: the running game's raw return
+    ep_length: Any  # int32: the running game's length in steps
+
+
+class BookStep(NamedTuple):
+    """What :func:`book_step` reports of one step. All [E]."""
+
+    valid: Any  # bool: a transition of the learner's MDP (not autoreset, not forced)
+    real: Any  # bool: ALE stepped the game (not its autoreset step; forced steps are real)
+    logged: Any  # bool: a game ended here (or, reset late, just before this step)
+    ep_return: Any  # the ended game's return where ``logged``
+    ep_length: Any
+    obs: Any  # the observation after the step, masked (mask_stack) under life_loss_reset
+
+
+def init_book(xp, lives, frame, return_dtype="float32") -> Book:
+    """The bookkeeping after a reset of every env (``xp``: numpy or jax.numpy)."""
+    lives = xp.asarray(lives).astype("int32")
+    zeros = xp.zeros(lives.shape, "int32")
+    return Book(
+        valid=xp.ones(lives.shape, bool),
+        first=xp.ones(lives.shape, bool),
+        age=zeros,
+        pending=zeros,
+        lives=lives,
+        frame=xp.asarray(frame).astype("int32"),
+        continues=xp.zeros(lives.shape, bool),
+        ep_return=xp.zeros(lives.shape, return_dtype),
+        ep_length=zeros,
+    )
+
+
+def forced_actions(xp, book: Book, actions, reset_actions: tuple[int, ...]):
+    """``actions`` with the life-loss reset's forced actions where they are due."""
+    if not reset_actions:
+        return actions
+    seq = xp.asarray(reset_actions, "int32")
+    idx = xp.clip(len(reset_actions) - book.pending, 0, len(reset_actions) - 1)
+    return xp.where(book.pending > 0, seq[idx], actions).astype(actions.dtype)
+
+
+def mask_stack(xp, obs, age):
+    """Zeroes the frames of ``obs`` ([E, K, ...], oldest first) from before the stack's
+    start, ``age`` steps ago: frame j survives iff j >= K - 1 - age."""
+    k = obs.shape[1]
+    keep = xp.arange(k)[None, :] >= (k - 1 - age)[:, None]
+    keep = keep.reshape(keep.shape + (1,) * (obs.ndim - 2))
+    return xp.where(keep, obs, xp.zeros((), obs.dtype))
+
+
+def book_step(xp, book: Book, obs, reward, term, trunc, lives, frame, n_reset: int):
+    """One vector step's bookkeeping (see the module doc): the raw step outputs in, the
+    new :class:`Book` and a :class:`BookStep` out. ``n_reset`` is the number of forced
+    actions after a life loss (0: no life-loss reset). The same code runs on numpy arrays
+    (``xp=numpy``) and inside jit (``xp=jax.numpy``)."""
+    lives = lives.astype("int32")
+    frame = frame.astype("int32")
+    late = reset_after_life_loss(book.continues, frame, book.frame)
+    real = book.valid & ~late  # ALE stepped the game (not its autoreset step)
+    forced = book.pending > 0
+    valid = real & ~forced
+    ep_return = book.ep_return + xp.where(real, reward, 0).astype(book.ep_return.dtype)
+    ep_length = book.ep_length + real.astype("int32")
+    # the game's end (a life loss that leaves lives is a terminal, not an end)
+    lost = life_lost(term, lives, book.lives)
+    done = (term | trunc) & ~lost
+    logged = done | late  # a game that ended here (or, late, before this step)
+    zero = xp.zeros_like(book.pending)
+    pending = xp.where(lost, n_reset, xp.maximum(book.pending - 1, 0))
+    pending = xp.where(done | ~real, zero, pending).astype("int32")
+    # the obs starts a stack: the autoreset step's reset obs, or the last forced step's
+    first = ~real | (forced & (pending == 0) & ~done)
+    age = xp.where(first, zero, book.age + 1)
+    if n_reset:
+        obs = mask_stack(xp, obs, age)
+    new = Book(
+        valid=~done,
+        first=first,
+        age=age,
+        pending=pending,
+        lives=lives,
+        frame=frame,
+        continues=lost,
+        ep_return=xp.where(logged, 0, ep_return).astype(ep_return.dtype),
+        ep_length=xp.where(logged, 0, ep_length).astype("int32"),
+    )
+    return new, BookStep(valid, real, logged, ep_return, ep_length, obs)
 
 
 def reset_after_life_loss(continues, frame, prev_frame):
@@ -193,52 +327,65 @@ class HostAtari:
     """Host-loop wrapper: keeps the NEXT_STEP bookkeeping and the true episode returns.
 
     ``step(actions)`` returns an :class:`EnvStep` plus ``valid`` (bool [E]): False for the
-    autoreset step whose action ALE ignored. ``first`` (bool [E]) tells whether the current
-    ``obs`` is a reset observation (the replay needs it to rebuild stacks). Finished
-    episodes' (games') raw returns and lengths are appended to ``completed_returns`` /
-    ``completed_lengths``; read and clear them with :meth:`pop_completed`.
+    autoreset step whose action ALE ignored and for the life-loss reset's forced steps
+    (``life_loss_reset``). ``first`` (bool [E]) tells whether the current ``obs`` starts a
+    frame stack (the replay needs it to rebuild stacks), ``age`` how many steps ago its stack
+    started, ``real`` whether the last step advanced the game (False on the
+    autoreset step only). Finished episodes' (games') raw returns and lengths are appended to
+    ``completed_returns`` / ``completed_lengths``; read and clear them with
+    :meth:`pop_completed`.
     """
 
     def __init__(self, spec: AtariSpec, seed: int = 0):
         self.spec = spec
         self.env = make_vector_env(spec)
         self.num_actions = int(self.env.single_action_space.n)
+        self.reset_actions = life_loss_reset_actions(spec.game) if spec.life_loss_reset else ()
         obs, info = self.env.reset(seed=int(seed))
         self.obs = obs
-        n = spec.num_envs
-        self.valid = np.ones(n, bool)  # whether the *next* step is a real transition
-        self.first = np.ones(n, bool)  # whether ``self.obs`` is a reset observation
-        self.lives = np.asarray(info["lives"]).copy()
-        self._frame = np.asarray(info["episode_frame_number"]).copy()
-        self._continues = np.zeros(n, bool)  # the last step lost a life; the game goes on
-        self.ep_return = np.zeros(n, np.float64)
-        self.ep_length = np.zeros(n, np.int64)
+        self.book = init_book(np, info["lives"], info["episode_frame_number"], "float64")
+        self.real = np.ones(spec.num_envs, bool)
         self.completed_returns: list[float] = []
         self.completed_lengths: list[int] = []
 
+    @property
+    def valid(self) -> np.ndarray:
+        """Whether the next step is not ALE's autoreset step (the game goes on)."""
+        return self.book.valid
+
+    @property
+    def first(self) -> np.ndarray:
+        return self.book.first
+
+    @property
+    def age(self) -> np.ndarray:
+        return self.book.age
+
+    @property
+    def lives(self) -> np.ndarray:
+        """Lives after the last step."""
+        return self.book.lives
+
     def step(self, actions: np.ndarray) -> tuple[EnvStep, np.ndarray]:
-        valid = self.valid
-        obs, r, term, trunc, info = self.env.step(np.asarray(actions, np.int32))
-        lives = np.asarray(info["lives"])
-        frame = np.asarray(info["episode_frame_number"])
-        late = reset_after_life_loss(self._continues, frame, self._frame)
-        valid = valid & ~late  # an autoreset step after all: its game ended before it
+        actions = forced_actions(np, self.book, np.asarray(actions, np.int32), self.reset_actions)
+        obs, r, term, trunc, info = self.env.step(actions)
         r = r.astype(np.float32)
-        self.ep_return += np.where(valid, r, 0.0)
-        self.ep_length += valid
-        lost = life_lost(term, lives, self.lives)
-        done = (term | trunc) & ~lost  # the game ends: ALE resets it on the next step
-        logged = done | late  # a game that ended here (or, late, before this step)
-        for i in np.flatnonzero(logged):
-            self.completed_returns.append(float(self.ep_return[i]))
-            self.completed_lengths.append(int(self.ep_length[i]))
-        self.ep_return[logged] = 0.0
-        self.ep_length[logged] = 0
-        self.valid = ~done
-        self.first = ~valid  # the autoreset step returns the reset observation
-        self.obs = obs
-        self.lives, self._frame, self._continues = lives.copy(), frame.copy(), lost
-        return EnvStep(obs, r, term, trunc), valid
+        self.book, out = book_step(
+            np,
+            self.book,
+            obs,
+            r,
+            term,
+            trunc,
+            np.asarray(info["lives"]),
+            np.asarray(info["episode_frame_number"]),
+            len(self.reset_actions),
+        )
+        for i in np.flatnonzero(out.logged):
+            self.completed_returns.append(float(out.ep_return[i]))
+            self.completed_lengths.append(int(out.ep_length[i]))
+        self.obs, self.real = out.obs, out.real
+        return EnvStep(out.obs, r, term, trunc), out.valid
 
     def pop_completed(self) -> tuple[list[float], list[int]]:
         out = (self.completed_returns, self.completed_lengths)

@@ -152,9 +152,9 @@ def test_episodic_life_ends_lives_not_games():
     # a game's end is followed by the reset step, as without episodic_life
     for e, t in zip(*np.nonzero(plain["term"][:, :-1]), strict=True):
         assert life["lives"][e, t + 1] == 0 and not life["valid"][e, t + 1]
-    # the logged return of the first game spans all its lives
-    e, t = next(zip(*np.nonzero(plain["term"]), strict=True))
-    assert life["returns"].count(life["reward"][e, : t + 1].sum()) >= 1
+    # the first game logged (the earliest end, the lower env first) spans all its lives
+    t, e = min((t, e) for e, t in zip(*np.nonzero(plain["term"]), strict=True))
+    assert life["returns"][0] == life["reward"][e, : t + 1].sum()
     assert lost[e, : t + 1].sum() == 4  # Breakout: 5 lives, 4 life-loss terminals, then game over
 
 

@@ -2,14 +2,16 @@
 
 Each environment gets its own circular store of ``capacity`` steps (the paper: 5000 frames
 per ACER thread). A step stores only the newest 84x84 frame of its observation, never the
-4-frame stack, plus a ``first`` flag (this observation is a reset observation), the action,
-the clipped reward, ``discount = 1 - terminated``, ``valid`` (False for the NEXT_STEP
-autoreset step whose action ALE ignored, see :mod:`jaxpre.envs.atari`) and the behaviour
+4-frame stack, plus a ``first`` flag (a frame stack starts at this observation: a reset,
+or the end of the life-loss reset's forced steps), the action, the clipped reward,
+``discount = 1 - terminated``, ``valid`` (False for the NEXT_STEP autoreset step whose
+action ALE ignored and for forced steps, see :mod:`jaxpre.envs.atari`) and the behaviour
 policy probabilities ``mu``.
 
 The stacked observation of step t is rebuilt from frames t-3..t, zeroing every frame older
-than the most recent ``first`` flag in (t-3, t]: exactly what ALE does at a reset, so the
-rebuilt stack equals what the env gave, bit for bit (tested).
+than the most recent ``first`` flag in (t-3, t]: exactly what ALE does at a reset (and the
+life-loss reset's masking), so the rebuilt stack equals what the env gave, bit for bit
+(tested).
 
 :func:`sample` returns, per environment, one sequence of ``seq_len`` steps plus the
 bootstrap observation (``obs`` has ``seq_len + 1`` entries). A sequence may contain an

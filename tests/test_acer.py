@@ -575,5 +575,10 @@ def test_atari_demos_are_checked_against_the_learner(capsys):
     err = capsys.readouterr().err
     assert "jaxpre: warning: d.npz" in err and "sticky=0.0 (here 0.25)" in err
     assert f"episodic_life={not TINY.episodic_life!r}" in err and "noop_max" not in err
+    # a file written before life_loss_reset existed: its expert ran without it
+    authors = dataclasses.replace(TINY, episodic_life=True, life_loss_reset=True)
+    older = {k: v for k, v in same.items() if k != "life_loss_reset"} | {"episodic_life": True}
+    acer_driver.check_atari_demos(make(settings=older), authors, "d.npz")
+    assert "life_loss_reset=False (here True)" in capsys.readouterr().err
     with pytest.raises(UserError, match="6 actions, breakout has 4"):
         acer_driver.check_atari_demos(make(num_actions=6), TINY, "d.npz")

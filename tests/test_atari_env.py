@@ -227,6 +227,23 @@ def _fill(obs, first, recs, capacity, chunk):
 
 
 def test_frame_store_reproduces_stacked_obs_exactly(rollout):
+    _check_frame_store(rollout)
+
+
+def test_frame_store_reproduces_the_stacks_of_the_life_loss_reset():
+    """With life_loss_reset the agent's stacks restart inside games (zeros before the frame
+    after the forced steps); the store rebuilds them exactly from its first flags."""
+    spec = dataclasses.replace(SPEC, max_num_frames_per_episode=4000, episodic_life=True,
+                               life_loss_reset=True)  # fmt: skip
+    rollout = _run(spec, 300, seed=3)
+    obs, first, recs, _ = rollout
+    ends = sum(int((r[2] | r[3]).sum()) for r in recs)  # terminals: life losses and game ends
+    assert first[:, 1:].sum() >= 4 and ends >= 4  # stacks restarted after life losses
+    assert (obs[:, 1:][first[:, 1:]][:, :3] == 0).all()
+    _check_frame_store(rollout)
+
+
+def _check_frame_store(rollout):
     obs, first, recs, _ = rollout
     t_seq, chunk = 20, 10
     capacity = 64  # small, so the store wraps several times
@@ -297,7 +314,8 @@ def test_stack_frames_reference():
 def _baselines_reference(spec, steps, seed, policy_seed=0):
     """A slow, plain reading of baselines' reset after a life loss over the raw ALE env
     (life-loss terminals, no forced steps of its own): per env a queue of forced actions
-    (a no-op, then FIRE and 2 for Breakout) after each life loss, and the agent's view of
+    (a no-op, then FIRE and 2 for Breakout) after each life loss, one more no-op first where
+    FIRE or 2 loses a life (FireResetEnv's done there), and the agent's view of
     the frame stack kept as a list: reset to [0, 0, 0, f] when the forced steps end (the
     runner's zeroing at a done), else shifted by one frame. Returns per-step records."""
     plain = dataclasses.replace(spec, life_loss_reset=False)
@@ -309,7 +327,10 @@ def _baselines_reference(spec, steps, seed, policy_seed=0):
     view = [list(obs[i]) for i in range(spec.num_envs)]
     lives = list(info["lives"])
     autoreset = [False] * spec.num_envs
-    ret, out = [0.0] * spec.num_envs, dict(obs=[], valid=[], reward=[], returns=[], forced=0)
+    ret, out = (
+        [0.0] * spec.num_envs,
+        dict(obs=[], valid=[], reward=[], returns=[], forced=0, lost_forced=0),
+    )
     for _ in range(steps):
         agent = rng.integers(0, n_act, size=spec.num_envs).astype(np.int32)
         taken, forced = agent.copy(), [False] * spec.num_envs
@@ -330,8 +351,11 @@ def _baselines_reference(spec, steps, seed, policy_seed=0):
             if (term[i] or trunc[i]) and not lost:  # the game ends
                 out["returns"].append(ret[i])
                 ret[i], autoreset[i], queue[i] = 0.0, True, []
-            if lost:
+            if lost and not forced[i]:
                 queue[i] = list(atari.life_loss_reset_actions(spec.game))
+            elif lost and taken[i] != 0:  # FireResetEnv's done on FIRE or 2: a reset no-op
+                queue[i].insert(0, 0)
+                out["lost_forced"] += 1
             if forced[i] and not queue[i] and not autoreset[i]:
                 view[i] = [np.zeros_like(o[i, -1])] * 3 + [o[i, -1]]
             else:
@@ -379,6 +403,35 @@ def test_life_loss_reset_settings():
 
     assert acer.AUTHORS_PRESETS["breakout"][0].env_spec.life_loss_reset
     assert not acer.PRESETS["breakout"][0].env_spec.life_loss_reset
+
+
+def test_book_step_by_hand_a_life_lost_on_fire():
+    """One env, hand-made step outputs: a life lost on an agent's step forces 0, 1, 2; a
+    life lost on the FIRE puts a no-op before the 2 (baselines: FireResetEnv's done there
+    resets EpisodicLifeEnv, one more no-op); the forced steps are invalid, their rewards
+    count in the game's return; the stack restarts after the last of them."""
+    m = atari.reset_machine("breakout")
+    book = atari.init_book(np, [5], [0], "float64")
+    obs = np.ones((1, 4, 1, 1), np.uint8)
+    # (lives after the step, terminated, reward); the agent always asks for action 3
+    events = [(4, True, 1.0), (4, False, 0.0), (3, True, 0.0), (3, False, 0.0), (3, False, 7.0),
+              (3, False, 2.0), (0, True, 0.0)]  # fmt: skip
+    taken, valid, first, zeroed = [], [], [], []
+    for t, (lives, term, r) in enumerate(events):
+        taken.append(int(atari.forced_actions(np, book, np.array([3], np.int32), m)[0]))
+        book, out = atari.book_step(
+            np, book, obs, np.array([r], np.float32), np.array([term]), np.array([False]),
+            np.array([lives]), np.array([4 * (t + 1)]), m,
+        )  # fmt: skip
+        valid.append(bool(out.valid[0]))
+        first.append(bool(book.first[0]))
+        zeroed.append(int((out.obs[0] == 0).sum()))
+    assert taken == [3, 0, 1, 0, 2, 3, 3]
+    assert valid == [True, False, False, False, False, True, True]
+    assert first == [False, False, False, False, True, False, False]
+    assert zeroed == [2, 1, 0, 0, 3, 2, 1]  # (the first stack's start is the init)
+    assert out.logged[0] and out.ep_return[0] == 10.0 and out.ep_length[0] == 7
+    assert not book.valid[0] and book.pending[0] == 0  # the game ended: autoreset next
 
 
 def test_mask_stack_keeps_the_frames_since_the_start():

@@ -618,13 +618,14 @@ def test_collect_host_real_ale_matches_env_stacks(life_loss_reset, tmp_path):
                            life_loss_reset=life_loss_reset)  # fmt: skip
     env = atari.HostAtari(spec, seed=0)
     assert np.all(env.obs[:, :3] == 0)  # ale-py at reset: 3 zero frames, oldest first
-    seen, real_step = [], env.step
+    seen, acted, real_step = [], [], env.step
 
     def logged_step(actions):
         obs_before = env.obs.copy()
         out, valid = real_step(actions)
         if valid[0]:
             seen.append(obs_before[0])
+            acted.append(int(actions[0]))
         return out, valid
 
     env.step = logged_step
@@ -637,10 +638,34 @@ def test_collect_host_real_ale_matches_env_stacks(life_loss_reset, tmp_path):
         segments.make_segment_sampler(d, 1, 1).arrays, jnp.arange(d.num_steps), 4
     )[0]
     np.testing.assert_array_equal(np.asarray(stacked), np.stack(seen))
+    np.testing.assert_array_equal(d.action, acted)  # one row per valid step: none forced
     np.testing.assert_allclose(d.returns, games[:2])
     restarts = int(((d.stack_steps == 0) & (d.step > 0)).sum())
     assert (d.stack_step is not None) == life_loss_reset
     assert (restarts >= 4) == life_loss_reset  # Breakout: 5 lives a game
+
+
+def test_collect_host_handed_an_env_after_a_life_loss_waits_for_a_game_start():
+    """A HostAtari whose stack restarted after a life-loss reset is mid-game: its first
+    stored episode is the next whole game."""
+    pytest.importorskip("ale_py")
+    atari = pytest.importorskip("jaxpre.envs.atari")
+    spec = atari.AtariSpec(game="breakout", num_envs=1, repeat_action_probability=0.0,
+                           episodic_life=True, life_loss_reset=True)  # fmt: skip
+    env = atari.HostAtari(spec, seed=0)
+    rng = np.random.default_rng(0)
+    env.step(rng.integers(0, env.num_actions, 1))
+    while not (env.first[0] and env.real[0]):  # to the first restart after a life loss
+        env.step(rng.integers(0, env.num_actions, 1))
+    lives = int(env.lives[0])
+    assert 0 < lives < 5
+    d = C.collect_host(env, lambda o: rng.integers(0, env.num_actions, len(o)), 1)
+    games, lengths = env.pop_completed()
+    env.close()
+    # the game in progress ended first (logged, not stored); the stored one is the next
+    assert len(games) >= 2 and d.num_episodes == 1
+    np.testing.assert_allclose(d.returns, games[1:2])
+    assert ((d.stack_steps == 0) & (d.step > 0)).sum() == 4  # all 5 lives of a game
 
 
 def test_collect_host_with_life_loss_terminals_stores_whole_games():

@@ -42,9 +42,9 @@ from jaxpre.networks import AtariCNN
 class Rollout(NamedTuple):
     """One rollout of T steps in E envs, as the host loop or the fused acting produce it.
 
-    obs uint8 [E, T+1, 4, 84, 84] (last: bootstrap obs), first bool [E, T+1] (obs is a reset
-    obs), action int32 [E, T], reward float32 [E, T] (clipped), discount float32 [E, T]
-    (1 - terminated), valid float32 [E, T], mu float32 [E, T, A].
+    obs uint8 [E, T+1, 4, 84, 84] (last: bootstrap obs), first bool [E, T+1] (a frame stack
+    starts at the obs), action int32 [E, T], reward float32 [E, T] (clipped), discount
+    float32 [E, T] (1 - terminated), valid float32 [E, T], mu float32 [E, T, A].
     """
 
     obs: chex.Array
@@ -175,7 +175,7 @@ class EnvCarry:
     handle: chex.Array  # uint8 [8], ALE's FFI handle
     obs: chex.Array  # uint8 [E, 4, 84, 84]
     book: atari.Book  # the per-env bookkeeping, as HostAtari's (jax arrays)
-    reset_actions: tuple = struct.field(pytree_node=False, default=())
+    reset: atari.ResetMachine | None = struct.field(pytree_node=False, default=None)
 
 
 def init_env_carry(config: ACERConfig, seed: int):
@@ -186,21 +186,27 @@ def init_env_carry(config: ACERConfig, seed: int):
         handle=handle,
         obs=jnp.asarray(obs),
         book=atari.init_book(jnp, info["lives"], info["episode_frame_number"]),
-        reset_actions=atari.life_loss_reset_actions(spec.game) if spec.life_loss_reset else (),
+        reset=atari.reset_machine(spec.game) if spec.life_loss_reset else None,
     )
     return env, carry, step_fn
 
 
 def _fused_rollout(config, net, step_fn, params, env: EnvCarry, key, t0):
-    n_reset = len(env.reset_actions)
-
     def body(env, i):
         action, mu = act(net, params, env.obs, jax.random.fold_in(key, t0 + i))
-        taken = atari.forced_actions(jnp, env.book, action, env.reset_actions)
+        taken = atari.forced_actions(jnp, env.book, action, env.reset)
         handle, (obs, r, term, trunc, info) = step_fn(env.handle, taken)
         r = r.astype(jnp.float32)
         book, out = atari.book_step(
-            jnp, env.book, obs, r, term, trunc, info["lives"], info["episode_frame_number"], n_reset
+            jnp,
+            env.book,
+            obs,
+            r,
+            term,
+            trunc,
+            info["lives"],
+            info["episode_frame_number"],
+            env.reset,
         )
         rec = dict(
             obs=env.obs,

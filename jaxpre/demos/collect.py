@@ -154,6 +154,9 @@ def collect_host(
     obs = np.array(env.obs)  # copies: the env may reuse its buffers
     num_envs, frame_stack = obs.shape[0], obs.shape[1]
     first = np.asarray(getattr(env, "first", np.ones(num_envs, bool)), bool)
+    book = getattr(env, "book", None)  # HostAtari's: a stack also starts after a life loss
+    if book is not None:
+        first = first & (np.asarray(book.ep_length) == 0)  # a game's start only
     recording = first.copy()  # record an env only from a reset onwards
     cur: list[dict[str, list]] = [_empty_episode() for _ in obs]
     want = [num_episodes // num_envs + (i < num_episodes % num_envs) for i in range(num_envs)]
@@ -167,7 +170,7 @@ def collect_host(
                 f"max_steps={max_steps}"
             )
         actions = np.asarray(policy_fn(obs)).astype(np.int32).reshape(num_envs)
-        age = np.array(getattr(env, "age", np.zeros(num_envs, np.int32)))  # of ``obs``
+        age = np.array(getattr(env, "age", np.full(num_envs, -1)))  # of ``obs``; -1: unknown
         out, valid = env.step(actions)
         valid = np.asarray(valid, bool)
         real = np.asarray(getattr(env, "real", valid), bool)  # False: the autoreset step
@@ -210,9 +213,11 @@ def collect_host(
         steps += 1
     done_eps = [per_env[i][j] for j in range(max(want)) for i in range(num_envs) if j < want[i]]
     spec = getattr(env, "spec", None)
-    restarts = bool(getattr(env, "reset_actions", ()))  # stacks restart inside episodes
     info = {"collection": {"num_envs": int(num_envs), "env_steps": int(steps)}}
     info.update(extra or {})
+    stack_step = [np.asarray(c["age"], np.int32) for c in done_eps]
+    # stacks that restart inside an episode (an env without ``age`` restarts none)
+    restarts = [(a >= 0).all() and not np.array_equal(a, np.arange(len(a))) for a in stack_step]
     return Demonstrations.from_episodes(
         [np.stack(c["o"]) for c in done_eps],
         [np.asarray(c["a"], np.int32) for c in done_eps],
@@ -226,5 +231,5 @@ def collect_host(
         num_actions=int(env.num_actions),
         returns=[float(np.sum(c["r"], dtype=np.float64)) + c["forced_r"] for c in done_eps],
         extra=info,
-        stack_step=[np.asarray(c["age"], np.int32) for c in done_eps] if restarts else None,
+        stack_step=stack_step if any(restarts) else None,
     )

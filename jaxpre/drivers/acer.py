@@ -280,6 +280,9 @@ ENV_SETTINGS = (
 )
 
 
+_CONFIG_DEFAULTS = {f.name: f.default for f in dataclasses.fields(ACERConfig)}
+
+
 def save_acer_policy(path, params, config: ACERConfig, num_actions: int, extra=None):
     """Saves the ACER network in ``jaxpre.policies``' folder format (algo 'acer'), with the
     env settings it was trained in (``extra["env_settings"]``)."""
@@ -303,7 +306,8 @@ def check_atari_demos(d, config: ACERConfig, path) -> None:
     another action set than ``config.game``'s) and warns where the file records an expert
     trained in other env settings than ``config``'s (sticky actions, life-loss terminals,
     FIRE at reset, ...: the demonstrations then come from another MDP than the learner's).
-    Files from before policies recorded their settings are not compared."""
+    Files from before policies recorded their settings are not compared; a setting added
+    after a file was written counts as its default there."""
     if d.frame_stack != 4 or not d.discrete:
         raise UserError(f"{path}: ACER needs discrete Atari demos with frame_stack=4")
     n_act = d.metadata.get("num_actions")
@@ -313,6 +317,8 @@ def check_atari_demos(d, config: ACERConfig, path) -> None:
         )
     policy = (d.metadata.get("extra") or {}).get("policy") or {}
     recorded = (policy.get("extra") or {}).get("env_settings") or {}
+    if recorded:  # a setting added since the file was written: its expert had the default
+        recorded = {**{k: _CONFIG_DEFAULTS[k] for k in ENV_SETTINGS}, **recorded}
     other = {
         k: (v, getattr(config, k))
         for k, v in recorded.items()

@@ -41,9 +41,10 @@ Deviations from the DeepMind (Mnih et al. 2015) recipe, on purpose:
   the steps are not transitions: ``valid`` False), and the frames before the first
   observation after them are zeroed in every stack until they leave it
   (:func:`mask_stack`), so the agent sees ``[0, 0, 0, f]``, then ``[0, 0, f, f']``, ...
-  as under baselines. Their rewards count in the game's return (baselines' Monitor sits
-  below the wrappers) but not for the learner; they take env steps from the rollout, 1 or
-  3 per life lost, which baselines' hidden reset does not.
+  as under baselines; a life lost during them adds a no-op as there (:class:`ResetMachine`).
+  Their rewards count in the game's return (baselines' Monitor sits below the wrappers)
+  but not for the learner; they take env steps from the rollout (3 per life lost with FIRE,
+  1 without), which baselines' hidden reset does not.
 * sticky actions replace the 30 no-op starts as the main source of stochasticity, but the
   no-op starts are kept as well, as the issue asks.
 
@@ -173,8 +174,8 @@ def num_actions(game: str) -> int:
 
 def life_loss_reset_actions(game: str) -> tuple[int, ...]:
     """The actions baselines' wrappers step after a life loss (indices into the minimal
-    action set): a no-op (``EpisodicLifeEnv.reset``), then 1 (FIRE) and 2 where the game has
-    FIRE (``FireResetEnv.reset``, which asserts that FIRE is action 1 of at least 3)."""
+    action set): a no-op (``EpisodicLifeEnv._reset``), then 1 (FIRE) and 2 where the game
+    has FIRE (``FireResetEnv._reset``, which asserts that FIRE is action 1 of at least 3)."""
     from ale_py import Action
 
     acts = minimal_action_set(game)
@@ -185,6 +186,40 @@ def life_loss_reset_actions(game: str) -> tuple[int, ...]:
             f"{game}: FIRE is not action 1 of 3 or more; baselines' FireResetEnv refuses it"
         )
     return (0, 1, 2)
+
+
+class ResetMachine(NamedTuple):
+    """The forced steps after a life loss as a small state machine (state 0: none), so that
+    a life lost *during* them is handled as baselines' wrappers do: the no-op is
+    ``EpisodicLifeEnv._reset`` stepping the env below it, which sees no life loss; FIRE and
+    2 go through ``EpisodicLifeEnv._step``, where a life loss is a done on which
+    ``FireResetEnv`` resets it again: one more no-op before what was left. So 0, 1, 2
+    becomes 0, 1, 0, 2 (a life lost on FIRE) or 0, 1, 2, 0 (on 2)."""
+
+    action: tuple[int, ...]  # the action each state steps (state 0: unused)
+    after: tuple[int, ...]  # the state after it
+    after_loss: tuple[int, ...]  # the state after it when that step lost a life
+    start: int  # the state a life lost on an agent's step starts
+
+
+def reset_machine(game: str) -> ResetMachine:
+    """:class:`ResetMachine` of ``game``'s forced actions (:func:`life_loss_reset_actions`)."""
+    seq = life_loss_reset_actions(game)
+    states, table, todo = [()], {}, [seq]  # a state: the forced actions still to step
+    while todo:
+        q = todo.pop(0)
+        if q and q not in table:
+            tail = q[1:]
+            table[q] = (tail, tail if q[0] == 0 else (0, *tail))  # (after, after a life loss)
+            states.append(q)
+            todo += table[q]
+    idx = {q: i for i, q in enumerate(states)}
+    return ResetMachine(
+        action=tuple(q[0] if q else 0 for q in states),
+        after=tuple(idx[table[q][0]] if q else 0 for q in states),
+        after_loss=tuple(idx[table[q][1]] if q else 0 for q in states),
+        start=idx[seq],
+    )
 
 
 def clip_reward(r):
@@ -245,13 +280,12 @@ def init_book(xp, lives, frame, return_dtype="float32") -> Book:
     )
 
 
-def forced_actions(xp, book: Book, actions, reset_actions: tuple[int, ...]):
+def forced_actions(xp, book: Book, actions, machine: ResetMachine | None):
     """``actions`` with the life-loss reset's forced actions where they are due."""
-    if not reset_actions:
+    if machine is None:
         return actions
-    seq = xp.asarray(reset_actions, "int32")
-    idx = xp.clip(len(reset_actions) - book.pending, 0, len(reset_actions) - 1)
-    return xp.where(book.pending > 0, seq[idx], actions).astype(actions.dtype)
+    forced = xp.asarray(machine.action, "int32")[book.pending]
+    return xp.where(book.pending > 0, forced, actions).astype(actions.dtype)
 
 
 def mask_stack(xp, obs, age):
@@ -263,10 +297,10 @@ def mask_stack(xp, obs, age):
     return xp.where(keep, obs, xp.zeros((), obs.dtype))
 
 
-def book_step(xp, book: Book, obs, reward, term, trunc, lives, frame, n_reset: int):
+def book_step(xp, book: Book, obs, reward, term, trunc, lives, frame, machine=None):
     """One vector step's bookkeeping (see the module doc): the raw step outputs in, the
-    new :class:`Book` and a :class:`BookStep` out. ``n_reset`` is the number of forced
-    actions after a life loss (0: no life-loss reset). The same code runs on numpy arrays
+    new :class:`Book` and a :class:`BookStep` out. ``machine``: the life-loss reset's
+    :class:`ResetMachine` (None: no life-loss reset). The same code runs on numpy arrays
     (``xp=numpy``) and inside jit (``xp=jax.numpy``)."""
     lives = lives.astype("int32")
     frame = frame.astype("int32")
@@ -281,12 +315,19 @@ def book_step(xp, book: Book, obs, reward, term, trunc, lives, frame, n_reset: i
     done = (term | trunc) & ~lost
     logged = done | late  # a game that ended here (or, late, before this step)
     zero = xp.zeros_like(book.pending)
-    pending = xp.where(lost, n_reset, xp.maximum(book.pending - 1, 0))
-    pending = xp.where(done | ~real, zero, pending).astype("int32")
+    if machine is None:
+        pending = zero
+    else:
+        after = xp.asarray(machine.after, "int32")[book.pending]
+        after_loss = xp.asarray(machine.after_loss, "int32")[book.pending]
+        pending = xp.where(
+            forced, xp.where(lost, after_loss, after), xp.where(lost, machine.start, 0)
+        )
+        pending = xp.where(done | ~real, zero, pending).astype("int32")
     # the obs starts a stack: the autoreset step's reset obs, or the last forced step's
     first = ~real | (forced & (pending == 0) & ~done)
     age = xp.where(first, zero, book.age + 1)
-    if n_reset:
+    if machine is not None:
         obs = mask_stack(xp, obs, age)
     new = Book(
         valid=~done,
@@ -340,7 +381,7 @@ class HostAtari:
         self.spec = spec
         self.env = make_vector_env(spec)
         self.num_actions = int(self.env.single_action_space.n)
-        self.reset_actions = life_loss_reset_actions(spec.game) if spec.life_loss_reset else ()
+        self.reset_machine = reset_machine(spec.game) if spec.life_loss_reset else None
         obs, info = self.env.reset(seed=int(seed))
         self.obs = obs
         self.book = init_book(np, info["lives"], info["episode_frame_number"], "float64")
@@ -367,7 +408,7 @@ class HostAtari:
         return self.book.lives
 
     def step(self, actions: np.ndarray) -> tuple[EnvStep, np.ndarray]:
-        actions = forced_actions(np, self.book, np.asarray(actions, np.int32), self.reset_actions)
+        actions = forced_actions(np, self.book, np.asarray(actions, np.int32), self.reset_machine)
         obs, r, term, trunc, info = self.env.step(actions)
         r = r.astype(np.float32)
         self.book, out = book_step(
@@ -379,7 +420,7 @@ class HostAtari:
             trunc,
             np.asarray(info["lives"]),
             np.asarray(info["episode_frame_number"]),
-            len(self.reset_actions),
+            self.reset_machine,
         )
         for i in np.flatnonzero(out.logged):
             self.completed_returns.append(float(out.ep_return[i]))

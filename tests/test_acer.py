@@ -155,11 +155,15 @@ def test_xla_rollout_equals_host_rollout(episodic_life, life_loss_reset):
     del xenv
 
 
-def test_xla_rollout_equals_host_rollout_when_a_life_is_lost_on_the_cap_frame():
+@pytest.mark.parametrize("life_loss_reset", [False, True])
+def test_xla_rollout_equals_host_rollout_when_a_life_is_lost_on_the_cap_frame(life_loss_reset):
     """The cap case of the life-loss terminals (ALE resets the game after a life lost on
     the frame the episode cap is reached): the fused rollout takes the step after it as the
-    autoreset step and logs the game there, as the host loop does."""
-    cfg = dataclasses.replace(TINY, episodic_life=True, max_episode_frames=108_000)
+    autoreset step and logs the game there, as the host loop does (with the life-loss reset
+    too: its forced no-op falls on that autoreset step)."""
+    cfg = dataclasses.replace(
+        TINY, episodic_life=True, life_loss_reset=life_loss_reset, max_episode_frames=108_000
+    )
     fns = acer_iteration.make_fns(cfg, 4)
     state = acer.init(cfg, 4, jax.random.PRNGKey(0))
     key, t = jax.random.PRNGKey(3), 5
@@ -184,8 +188,10 @@ def test_xla_rollout_equals_host_rollout_when_a_life_is_lost_on_the_cap_frame():
         carry, r2, ep = fused(state.params, carry, key, it * t)
         for f in r1._fields:
             np.testing.assert_array_equal(getattr(r1, f), np.asarray(getattr(r2, f)), f)
-        for name in ("lives", "valid", "first"):
-            np.testing.assert_array_equal(np.asarray(getattr(carry.book, name)), getattr(env, name))
+        for name in atari.Book._fields:
+            np.testing.assert_array_equal(
+                np.asarray(getattr(carry.book, name)), getattr(env.book, name)
+            )
         returns, lengths = env.pop_completed()
         host_eps += sorted(zip(returns, lengths, strict=True))
         done = np.asarray(ep["done"])

@@ -434,6 +434,74 @@ def test_book_step_by_hand_a_life_lost_on_fire():
     assert not book.valid[0] and book.pending[0] == 0  # the game ended: autoreset next
 
 
+class _Scripted:
+    """An env below baselines' wrappers whose step k loses a life iff ``losses[k]``."""
+
+    def __init__(self, losses):
+        self.losses, self.k, self.lives, self.actions = losses, 0, 9, []
+
+    def step(self, a):
+        self.lives -= bool(self.k < len(self.losses) and self.losses[self.k])
+        self.k += 1
+        self.actions.append(a)
+        return None, 0.0, False, {}
+
+
+class _EpisodicLife:  # baselines' EpisodicLifeEnv (atari_wrappers.py:50-84), games not ending
+    def __init__(self, env):
+        self.env, self.lives = env, env.lives
+
+    def step(self, a):
+        obs, r, done, info = self.env.step(a)
+        done = done or 0 < self.env.lives < self.lives
+        self.lives = self.env.lives
+        return obs, r, done, info
+
+    def reset(self):
+        self.env.step(0)  # not a real done: a no-op on the env below, its losses unseen
+        self.lives = self.env.lives
+
+
+def _fire_reset(env):  # baselines' FireResetEnv._reset (atari_wrappers.py:40-48)
+    env.reset()
+    if env.step(1)[2]:
+        env.reset()
+    if env.step(2)[2]:
+        env.reset()
+
+
+def test_reset_machine_steps_what_baselines_wrappers_step():
+    """Every pattern of life losses over the forced steps: the machine, driven through
+    book_step, steps the actions baselines' wrappers step (0, 1, 2; 0, 1, 0, 2; 0, 1, 2, 0;
+    0, 1, 0, 2, 0), and the stack restarts after the last of them."""
+    import itertools
+
+    m = atari.reset_machine("breakout")
+    seen = set()
+    for n in range(7):
+        for losses in itertools.product([False, True], repeat=n):
+            low = _Scripted(losses)
+            _fire_reset(_EpisodicLife(low))
+            if len(low.actions) != n:
+                continue  # the pattern does not cover exactly the forced steps
+            book = atari.init_book(np, [9], [0])
+            book = book._replace(pending=np.array([m.start], np.int32))  # a life just lost
+            lives, taken = 9, []
+            for t in range(n):
+                taken.append(int(atari.forced_actions(np, book, np.zeros(1, np.int32), m)[0]))
+                lives -= losses[t]
+                book, out = atari.book_step(
+                    np, book, np.zeros((1, 4, 1, 1), np.uint8), np.zeros(1, np.float32),
+                    np.array([losses[t]]), np.array([False]), np.array([lives]),
+                    np.array([4 * (t + 1)]), m,
+                )  # fmt: skip
+                assert not out.valid[0]
+            assert taken == low.actions, losses
+            assert book.pending[0] == 0 and book.first[0], losses
+            seen.add(tuple(taken))
+    assert seen == {(0, 1, 2), (0, 1, 0, 2), (0, 1, 2, 0), (0, 1, 0, 2, 0)}
+
+
 def test_mask_stack_keeps_the_frames_since_the_start():
     obs = np.arange(1, 2 * 4 * 2 + 1, dtype=np.uint8).reshape(2, 4, 2)
     out = atari.mask_stack(np, obs, np.array([0, 2]))

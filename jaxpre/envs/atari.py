@@ -44,7 +44,10 @@ Deviations from the DeepMind (Mnih et al. 2015) recipe, on purpose:
   as under baselines; a life lost during them adds a no-op as there (:class:`ResetMachine`).
   Their rewards count in the game's return (baselines' Monitor sits below the wrappers)
   but not for the learner; they take env steps from the rollout (3 per life lost with FIRE,
-  1 without), which baselines' hidden reset does not.
+  1 without, one more per life lost on FIRE or 2), which baselines' hidden reset does not.
+  A game that ends on a forced step (its last life, or the episode cap) is reset by ALE as
+  any other, where baselines differs: on the no-op its Monitor refuses the next step, on
+  FIRE or 2 it resets the game and steps what is left of 1, 2.
 * sticky actions replace the 30 no-op starts as the main source of stochasticity, but the
   no-op starts are kept as well, as the issue asks.
 

@@ -57,9 +57,11 @@ demos-all:
 	$(MAKE) demos ENV=hopper
 	$(MAKE) demos ENV=walker2d
 
-# ACER expert for one game and its demonstrations (uint8 frames).
+# ACER expert for one game and its demonstrations (uint8 frames); ACER_PRESET=authors
+# trains it, and so records them, in the authors' env settings.
+ACER_PRESET ?= paper
 demos-atari: $(STAMP)
-	$(BIN)/jaxpre train acer --game $(GAME) --pretrain-updates 0 --run-dir $(OUTDIR)/acer-expert-$(GAME) --save-policy data/experts/$(GAME)
+	$(BIN)/jaxpre train acer --game $(GAME) --preset $(ACER_PRESET) --pretrain-updates 0 --run-dir $(OUTDIR)/acer-expert-$(GAME) --save-policy data/experts/$(GAME)
 	$(BIN)/jaxpre demos atari --policy data/experts/$(GAME) --episodes 10 --out data/demos/$(GAME).npz
 
 # The paper's ACER comparison on one game: baseline and pretrained.
@@ -134,11 +136,12 @@ cacer-cpu: $(STAMP)
 # (experiments/fig3.py; resumable: rerun the same command). GPU: the five games (each needs
 # data/demos/GAME.npz, `make demos-atari GAME=...`), 3 seeds, 5M frames per run. CPU:
 # Breakout, 5 seeds, 300k frames (a baseline run: 28 min on 2 cores shared with a test
-# run; results/README.md). fig3-plot redraws
+# run; results/README.md). ACER_PRESET=authors: the authors' settings, into
+# results/fig3-authors. fig3-plot redraws
 # results/fig3*/fig3.png and the docs/RESULTS.md tables from the committed logs.
 GAMES ?= airraid,breakout,carnival,crazyclimber,gopher
 fig3: $(STAMP)
-	$(BIN)/python experiments/fig3.py run --scale gpu --games $(GAMES)
+	$(BIN)/python experiments/fig3.py run --scale gpu --games $(GAMES) --preset $(ACER_PRESET)
 
 fig3-cpu: $(STAMP)
 	$(BIN)/python experiments/fig3.py run --scale cpu

@@ -3,6 +3,7 @@
 
     python experiments/fig3.py run  --scale gpu [--games breakout,gopher] [--seeds 3]
     python experiments/fig3.py run  --scale cpu                      # Breakout on a CPU
+    python experiments/fig3.py run  --scale gpu --preset authors     # the authors' settings
     python experiments/fig3.py plot --root results/fig3 [results/fig3-cpu]
 
 ACER steps its emulators on the host (ALE), so the runs are not vmapped as Figure 2's are:
@@ -24,6 +25,10 @@ shipped demonstrations), 300k frames, 5 seeds. The paper gives no ACER pretraini
 both scales pretrain for the first 36% of the run, the share of the authors' released run
 (4M of 11M agent steps, ``jaxpre.agents.acer.AUTHORS``): 7,000 updates (about 1.8M frames)
 at ``gpu``, 420 (about 108k frames) at ``cpu``, at 5 updates per 1,280-frame iteration.
+``--preset authors`` runs the authors' released settings instead (``jaxpre.agents.acer.
+AUTHORS``) for the same share of the run (:func:`pretrain_updates_for`: 5,030 updates at 5M
+frames, as their replay waits for 10,000 steps per env) into ``ROOT-authors``; a results
+folder holds one preset's runs (a call for another refuses it without ``--force``).
 The baseline runs without demonstrations. Demonstrations: ``data/demos/<game>.npz``
 (``make demos-atari GAME=...``).
 
@@ -80,6 +85,36 @@ SCALES = {
     # 24 chunks of up to 10 iterations (12,800 frames) per run
     "cpu": Scale("paper", 300_000, 420, 5, ("breakout",), 10, 5, "results/fig3-cpu", "CPU"),
 }
+
+PRETRAIN_SHARE = 0.36  # of a run's iterations: the authors' 4M of 11M agent steps
+
+
+def pretrain_updates_for(config) -> int:
+    """The updates made while the first ``PRETRAIN_SHARE`` of ``config``'s iterations last:
+    one on-policy update an iteration and ``replay_ratio`` replay updates (their Poisson
+    mean) from the iteration ``replay_start`` steps per env are stored. For the 'paper'
+    preset, which replays from the start, it gives 7,030 at 5M frames (the scale's 7,000
+    rounded) and 420 at 300k; for 'authors', whose replay waits for 10,000 steps per env,
+    5,030 at 5M frames."""
+    it = round(PRETRAIN_SHARE * config.num_iterations)
+    ready = math.ceil(config.replay_start / config.rollout_len)
+    return int(round(it + config.replay_ratio * max(0, it - ready)))
+
+
+def with_preset(scale: Scale, preset: str, total_frames: int | None = None) -> Scale:
+    """``scale`` under another ACER preset: its pretraining length recomputed
+    (:func:`pretrain_updates_for`) and its results folder ``ROOT-<preset>``."""
+    from jaxpre.agents import acer
+
+    if preset == scale.preset:
+        return scale
+    frames = scale.total_frames if total_frames is None else total_frames
+    config, _ = acer.preset(GAMES[1], preset, total_frames=frames)
+    return dataclasses.replace(
+        scale, preset=preset, pretrain_updates=pretrain_updates_for(config),
+        root=f"{scale.root}-{preset}",
+    )  # fmt: skip
+
 
 ARMS = (
     {"name": "baseline", "label": "ACER", "color": "tab:blue"},
@@ -232,6 +267,13 @@ def run(
     for game in games:  # every missing demonstration file fails before any run starts
         cfg, _ = build(game, scale, "pretrained", total_frames)
         load_game_demos(game, demos_dir, cfg)
+        info_path = root / game / "fig3.json"
+        ran = json.loads(info_path.read_text()).get("scale", {}) if info_path.exists() else {}
+        if not force and ran.get("preset", scale.preset) != scale.preset:
+            raise SystemExit(
+                f"fig3: {root / game} holds runs of the {ran['preset']!r} preset, this call "
+                f"asks for {scale.preset!r}: use another --root, or --force to start over"
+            )
     order = [(game, arm, seed) for seed in range(seeds) for game in games for arm in ARM_NAMES]
     if force:
         for game, arm, seed in order:
@@ -560,6 +602,11 @@ def main(argv=None) -> None:
     r.add_argument("--games", help="comma-separated (default: the scale's)")
     r.add_argument("--seeds", type=int, help="seeds per arm (default: the scale's)")
     r.add_argument("--total-frames", type=int, help="frames per run (default: the scale's)")
+    r.add_argument(
+        "--preset", choices=("paper", "authors"),
+        help="ACER preset (default: the scale's, 'paper'); 'authors' pretrains for the same "
+        "share of the run and writes to ROOT-authors",
+    )  # fmt: skip
     r.add_argument("--root", type=Path, help="results folder (default: the scale's)")
     r.add_argument("--work", type=Path, help="checkpoints (default: runs/fig3-SCALE)")
     r.add_argument("--demos-dir", type=Path, default=Path("data/demos"))
@@ -575,7 +622,7 @@ def main(argv=None) -> None:
     q.add_argument("--results-md", type=Path, default=RESULTS_MD)
     a = p.parse_args(argv)
     if a.cmd == "run":
-        scale = SCALES[a.scale]
+        scale = with_preset(SCALES[a.scale], a.preset or SCALES[a.scale].preset, a.total_frames)
         if a.max_minutes is not None and a.max_minutes <= 0:
             p.error(f"--max-minutes must be > 0, got {a.max_minutes}")
         if a.total_frames is not None and a.total_frames < 1:
@@ -584,7 +631,10 @@ def main(argv=None) -> None:
         run(
             scale,
             root,
-            a.work or Path(f"runs/fig3-{a.scale}"),
+            a.work
+            or Path(
+                f"runs/fig3-{a.scale}" + ("" if scale.preset == "paper" else f"-{scale.preset}")
+            ),
             games=_games(a.games),
             seeds=a.seeds,
             total_frames=a.total_frames,

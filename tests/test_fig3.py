@@ -115,6 +115,25 @@ def test_missing_demonstrations_fail_before_any_run(fig3, tmp_path):
         fig3.run(fig3.SCALES["cpu"], tmp_path / "r", tmp_path / "w", games=("pong",))
 
 
+def test_another_preset_gets_the_same_share_of_pretraining_and_its_own_folder(fig3, tmp_path):
+    from jaxpre.agents import acer
+
+    for sc in fig3.SCALES.values():  # the scales' own numbers, from the same rule
+        cfg, _ = acer.preset("breakout", sc.preset, total_frames=sc.total_frames)
+        assert abs(fig3.pretrain_updates_for(cfg) - sc.pretrain_updates) <= 30
+    gpu = fig3.SCALES["gpu"]
+    assert fig3.with_preset(gpu, "paper") is gpu
+    a = fig3.with_preset(gpu, "authors")
+    # 3,906 iterations, 36%: 1,406 with pretraining; replay from iteration 500 (10,000 steps)
+    assert a.pretrain_updates == 1406 + 4 * (1406 - 500) and a.root == "results/fig3-authors"
+    assert fig3.build("breakout", a, "pretrained")[1].lambda_q == 0.5  # the authors' terms
+    # a folder with runs of one preset refuses a call for the other
+    (tmp_path / "r" / "breakout").mkdir(parents=True)
+    (tmp_path / "r" / "breakout" / "fig3.json").write_text('{"scale": {"preset": "paper"}}')
+    with pytest.raises(SystemExit, match="holds runs of the 'paper' preset"):
+        fig3.run(a, tmp_path / "r", tmp_path / "w", games=("breakout",))
+
+
 TINY = {**TINY_ACER, "demo_len": 4, "demo_batch": 2}  # test_acer's tiny ACER
 
 

@@ -559,23 +559,32 @@ def test_expert_terms_by_select_equal_the_cond(demos, step, monkeypatch):
 def test_atari_demos_are_checked_against_the_learner(capsys):
     """Demonstrations of another action set are refused; ones whose expert was trained in
     other env settings than the learner's are used with a warning naming the settings;
-    files from before experts recorded their settings are not compared."""
+    files without a record of their expert are not compared, and an expert's record without
+    settings (saved before policies kept them) counts as the defaults."""
     from jaxpre.errors import UserError
 
     rng = np.random.default_rng(0)
     frames = [rng.integers(0, 256, size=(5, 84, 84), dtype=np.uint8)]
 
-    def make(num_actions=4, settings=None):
-        extra = {} if settings is None else {"policy": {"extra": {"env_settings": settings}}}
+    def make(num_actions=4, settings=None, policy=True):
+        extra = {"policy": {"extra": {} if settings is None else {"env_settings": settings}}}
+        extra = extra if policy else {}
         return Demonstrations.from_episodes(
             frames, [np.zeros(5, np.int32)], [np.zeros(5)], frame_stack=4,
             num_actions=num_actions, env_id="breakout", extra=extra,
         )  # fmt: skip
 
     same = {k: getattr(TINY, k) for k in acer_driver.ENV_SETTINGS}
-    for d in (make(), make(settings=same)):
+    for d in (make(settings=same), make(policy=False)):
         acer_driver.check_atari_demos(d, TINY, "d.npz")
         assert capsys.readouterr().err == ""
+    authors = acer.preset("breakout", "authors")[0]
+    acer_driver.check_atari_demos(make(policy=False), authors, "d.npz")  # no expert record
+    assert capsys.readouterr().err == ""
+    acer_driver.check_atari_demos(make(), authors, "d.npz")  # an expert with the defaults
+    assert "sticky=0.25 (here 0.0)" in capsys.readouterr().err
+    acer_driver.check_atari_demos(make(), TINY, "d.npz")  # TINY caps its episodes
+    assert capsys.readouterr().err.endswith("max_episode_frames=108000 (here 240)\n")
     other = {**same, "sticky": 0.0, "episodic_life": not TINY.episodic_life}
     acer_driver.check_atari_demos(make(settings=other), TINY, "d.npz")
     err = capsys.readouterr().err

@@ -306,8 +306,9 @@ def check_atari_demos(d, config: ACERConfig, path) -> None:
     another action set than ``config.game``'s) and warns where the file records an expert
     trained in other env settings than ``config``'s (sticky actions, life-loss terminals,
     FIRE at reset, ...: the demonstrations then come from another MDP than the learner's).
-    Files from before policies recorded their settings are not compared; a setting added
-    after a file was written counts as its default there."""
+    Files without a record of their expert are not compared; a setting the expert's record
+    lacks (it was saved before policies recorded it) counts as its default, as
+    :func:`load_acer_policy` reads it."""
     if d.frame_stack != 4 or not d.discrete:
         raise UserError(f"{path}: ACER needs discrete Atari demos with frame_stack=4")
     n_act = d.metadata.get("num_actions")
@@ -315,10 +316,13 @@ def check_atari_demos(d, config: ACERConfig, path) -> None:
         raise UserError(
             f"{path}: {n_act} actions, {config.game} has {atari.num_actions(config.game)}"
         )
-    policy = (d.metadata.get("extra") or {}).get("policy") or {}
+    policy = (d.metadata.get("extra") or {}).get("policy")
+    if not isinstance(policy, dict):
+        return  # no record of a jaxpre expert: nothing to compare
     recorded = (policy.get("extra") or {}).get("env_settings") or {}
-    if recorded:  # a setting added since the file was written: its expert had the default
-        recorded = {**{k: _CONFIG_DEFAULTS[k] for k in ENV_SETTINGS}, **recorded}
+    # a setting the policy file does not record (saved before it existed) was the default,
+    # as load_acer_policy reads it
+    recorded = {**{k: _CONFIG_DEFAULTS[k] for k in ENV_SETTINGS}, **recorded}
     other = {
         k: (v, getattr(config, k))
         for k, v in recorded.items()

@@ -622,7 +622,9 @@ def main(argv=None) -> None:
     q.add_argument("--results-md", type=Path, default=RESULTS_MD)
     a = p.parse_args(argv)
     if a.cmd == "run":
-        scale = with_preset(SCALES[a.scale], a.preset or SCALES[a.scale].preset, a.total_frames)
+        own = SCALES[a.scale]
+        scale = with_preset(own, a.preset or own.preset, a.total_frames)
+        suffix = "" if scale.preset == own.preset else f"-{scale.preset}"  # as with_preset's root
         if a.max_minutes is not None and a.max_minutes <= 0:
             p.error(f"--max-minutes must be > 0, got {a.max_minutes}")
         if a.total_frames is not None and a.total_frames < 1:
@@ -631,10 +633,7 @@ def main(argv=None) -> None:
         run(
             scale,
             root,
-            a.work
-            or Path(
-                f"runs/fig3-{a.scale}" + ("" if scale.preset == "paper" else f"-{scale.preset}")
-            ),
+            a.work or Path(f"runs/fig3-{a.scale}{suffix}"),
             games=_games(a.games),
             seeds=a.seeds,
             total_frames=a.total_frames,

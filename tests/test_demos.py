@@ -578,6 +578,10 @@ def test_stack_step_is_checked(tmp_path):
     flat = ([np.zeros((5, 3), np.float32)], [np.zeros((5, 2), np.float32)], [np.zeros(5)])
     with pytest.raises(DemoError, match="frame-stacked"):
         Demonstrations.from_episodes(*flat, stack_step=[np.arange(5)])
+    # a second episode whose stack counts on from the first's instead of starting at 0
+    two = tuple(x * 2 for x in eps)
+    with pytest.raises(DemoError, match="first bad row 5, episode 1"):
+        Demonstrations.from_episodes(*two, stack_step=[np.arange(5), np.arange(5, 10)], **kw)
 
 
 def test_collect_host_atari_rebuilds_the_stacks_the_env_gave():

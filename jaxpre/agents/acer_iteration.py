@@ -175,7 +175,7 @@ class EnvCarry:
     handle: chex.Array  # uint8 [8], ALE's FFI handle
     obs: chex.Array  # uint8 [E, 4, 84, 84]
     book: atari.Book  # the per-env bookkeeping, as HostAtari's (jax arrays)
-    reset: atari.ResetMachine | None = struct.field(pytree_node=False, default=None)
+    reset_machine: atari.ResetMachine | None = struct.field(pytree_node=False, default=None)
 
 
 def init_env_carry(config: ACERConfig, seed: int):
@@ -186,7 +186,7 @@ def init_env_carry(config: ACERConfig, seed: int):
         handle=handle,
         obs=jnp.asarray(obs),
         book=atari.init_book(jnp, info["lives"], info["episode_frame_number"]),
-        reset=atari.reset_machine(spec.game) if spec.life_loss_reset else None,
+        reset_machine=atari.reset_machine(spec.game) if spec.life_loss_reset else None,
     )
     return env, carry, step_fn
 
@@ -194,7 +194,7 @@ def init_env_carry(config: ACERConfig, seed: int):
 def _fused_rollout(config, net, step_fn, params, env: EnvCarry, key, t0):
     def body(env, i):
         action, mu = act(net, params, env.obs, jax.random.fold_in(key, t0 + i))
-        taken = atari.forced_actions(jnp, env.book, action, env.reset)
+        taken = atari.forced_actions(jnp, env.book, action, env.reset_machine)
         handle, (obs, r, term, trunc, info) = step_fn(env.handle, taken)
         r = r.astype(jnp.float32)
         book, out = atari.book_step(
@@ -206,7 +206,7 @@ def _fused_rollout(config, net, step_fn, params, env: EnvCarry, key, t0):
             trunc,
             info["lives"],
             info["episode_frame_number"],
-            env.reset,
+            env.reset_machine,
         )
         rec = dict(
             obs=env.obs,

@@ -549,8 +549,8 @@ def _validate_stack_step(d: Demonstrations, ep: np.ndarray) -> None:
         raise DemoError("stack_step is for frame-stacked demonstrations (frame_stack set)")
     s = s.astype(np.int64)
     prev = np.concatenate([[-1], s[:-1]])
-    ok = (s == 0) | ((s == prev + 1) & (d.step > 0))  # restarts at 0 or counts on
-    ok &= (d.step > 0) | (s == 0)  # every episode starts its stack
+    # 0 at each episode's first step; later, a restart at 0 or one more than the row before
+    ok = (s == 0) | ((s == prev + 1) & (d.step > 0))
     if not np.all(ok):
         bad = int(np.argmax(~ok))
         raise DemoError(

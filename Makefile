@@ -10,7 +10,7 @@ OUTDIR  ?= runs
 
 .PHONY: install test lint format quickstart demos demos-all demos-atari acer-paper bench \
         bench-ddpg bench-acer bench-acer-layout bench-sweep bench-eval bench-gate bench-physics bench-peers faithfulness sweep-paper fig2 \
-        fig2-ablations fig2-plot fig2-cpu fig2-cpu-300k fig3 fig3-cpu fig3-plot methods methods-cpu cacer cacer-cpu clean
+        fig2-ablations fig2-plot fig2-cpu fig2-cpu-300k fig2-cpu-1m fig3 fig3-cpu fig3-plot methods methods-cpu cacer cacer-cpu clean
 
 install: $(STAMP)
 
@@ -90,7 +90,7 @@ fig2-ablations: $(STAMP)
 	$(BIN)/python experiments/fig2.py run --scale gpu --ablations
 
 # Redraw the figures and the docs/RESULTS.md tables from the committed curves (any machine).
-FIG2_ROOTS ?= results/fig2 results/fig2-cpu results/fig2-cpu-300k
+FIG2_ROOTS ?= results/fig2 results/fig2-cpu results/fig2-cpu-300k results/fig2-cpu-1m
 fig2-plot: $(STAMP)
 	$(BIN)/python experiments/fig2.py plot --root $(FIG2_ROOTS)
 
@@ -106,6 +106,11 @@ fig2-cpu: $(STAMP)
 # (hopper: 30 minutes on the 2-core CPU).
 fig2-cpu-300k: $(STAMP)
 	$(BIN)/python experiments/fig2.py run --scale cpu-300k --tasks $(ENV)
+
+# The same to the paper's 1M simulation steps, into results/fig2-cpu-1m/ENV/ (about 3 hours
+# a task on the 2-core CPU; run again, it resumes from its last checkpoint, 50k steps apart).
+fig2-cpu-1m: $(STAMP)
+	$(BIN)/python experiments/fig2.py run --scale cpu-1m --tasks $(ENV)
 
 # The demonstration methods side by side (README "Demonstration methods"), GPU: per task one
 # vmapped sweep of none, zhang-ma, bc, qfilter, qfilter-pretrain, ddpgfd and rlpd, 8 seeds

@@ -23,7 +23,9 @@ which is cheaper on a CPU, where every evaluation env costs its physics). Both u
 the 'tuned' hyperparameters, lambda_Q = lambda_pi = 1 and the paper's 30,000 pretraining
 updates (60,000 simulation steps), 8 seeds per arm, and the demonstrations in
 ``data/demos/<task>.npz``. ``cpu-300k`` is ``cpu`` run to 300k simulation steps on the
-'fast' physics (``results/fig2-cpu-300k``).
+'fast' physics (``results/fig2-cpu-300k``), ``cpu-1m`` the same to the paper's 1M
+(``results/fig2-cpu-1m``; about 3 hours a task on 2 cores, resumable from a checkpoint
+every 50k steps).
 
 Outputs, per task, in ``ROOT/<task>/`` (``ROOT/ablations/`` for the ablation grid, or
 ``ROOT/ablations-NAME/`` for a subset run as its own program): the
@@ -94,6 +96,15 @@ SCALES["cpu-300k"] = dataclasses.replace(
     root="results/fig2-cpu-300k",
     note="CPU version, 300k steps",
     physics="fast",
+)
+# and to the paper's 1M steps (about 3 hours a task on 2 cores: a checkpoint every 25
+# chunks, so that a cut run, in another session too, resumes)
+SCALES["cpu-1m"] = dataclasses.replace(
+    SCALES["cpu-300k"],
+    total_sim_steps=1_000_000,
+    root="results/fig2-cpu-1m",
+    note="CPU version, 1M steps",
+    checkpoint_every=25,
 )
 
 # the paper's comparison: the same hyperparameters, pretraining on or off
@@ -255,7 +266,8 @@ def run_task(
             )
         print(f"{task}: complete in {out}, skipped (--force reruns it)")
         return out
-    if old and not force and (out / CHECKPOINT).exists():
+    resuming = bool(old) and not force and (out / CHECKPOINT).exists()
+    if resuming:
         # a cut run resumes: fig2.json's arm -> point map must stay the one its rows carry
         was = [(a["name"], a["values"]) for a in old.get("arms", [])]
         if was != [(a["name"], a["values"]) for a in arms]:
@@ -295,7 +307,16 @@ def run_task(
         "command": sys.argv,
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "complete": False,
+        # the processes that ran it (a cut run resumed from its checkpoint adds one) and
+        # their wall time so far, rewritten after every chunk: a run over several sessions
+        # reports the time it took in all, the chunks redone since a checkpoint included
+        "segments": old.get("segments", 1) + 1 if resuming else 1,
+        "wall_s_so_far": float(old.get("wall_s_so_far", 0.0)) if resuming else 0.0,
     }
+    if resuming:
+        info["started"] = old.get("started", info["started"])
+        info["resumed"] = [*old.get("resumed", []), time.strftime("%Y-%m-%dT%H:%M:%S%z")]
+    before = info["wall_s_so_far"]
     _write_json(info_path, info)
     print(
         f"{task}: {len(arms)} arms x {seeds} seeds, {info['total_sim_steps']:,} simulation steps "
@@ -304,6 +325,11 @@ def run_task(
         flush=True,
     )
     t0 = time.perf_counter()
+
+    def chunk_done(piece, chunk, metrics) -> None:
+        info["wall_s_so_far"] = before + time.perf_counter() - t0
+        _write_json(info_path, info)
+
     res = run_sweep(
         config,
         hyper,
@@ -315,10 +341,13 @@ def run_task(
         progress=progress,
         resume=not force,
         checkpoint_every=checkpoint_every,
+        progress_fn=chunk_done,
     )
+    wall = before + time.perf_counter() - t0
     info.update(
         complete=True,
-        wall_s=time.perf_counter() - t0,
+        wall_s=wall,
+        wall_s_so_far=wall,
         sim_steps_per_s=res.sim_steps_per_s,
         finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     )
@@ -457,6 +486,13 @@ def _settings_line(info: dict, data: dict) -> str:
         runs = "; ".join(f"{k} seeds {', '.join(map(str, v))}" for k, v in div.items())
         done += f" Diverged and left out: {runs}."
     last = int(data["steps"][-1]) if data["steps"].size else 0
+    wall = ""
+    if "wall_s" in info:
+        wall = f"; wall time {info['wall_s'] / 60:,.0f} min"
+    elif info.get("wall_s_so_far"):
+        wall = f"; wall time so far {info['wall_s_so_far'] / 60:,.0f} min"
+    if info.get("segments", 1) > 1:
+        wall += f" in {info['segments']} processes (a cut run resumed)"
     return (
         f"{info.get('preset', '?')} preset: {cfg.get('num_envs', '?')} envs, "
         f"{cfg.get('updates_per_step', '?')} updates per env step "
@@ -471,9 +507,7 @@ def _settings_line(info: dict, data: dict) -> str:
         f"{info.get('eval_interval_sim_steps', 0):,}; demonstrations' mean return "
         f"{info.get('demo_return', nan):,.1f}; {cfg.get('backend', '?')} backend, "
         f"{cfg.get('physics', '?')} physics; "
-        f"device: {info.get('card', '?')}"
-        + (f"; wall time {info['wall_s'] / 60:,.0f} min" if "wall_s" in info else "")
-        + f".{done}"
+        f"device: {info.get('card', '?')}" + f"{wall}.{done}"
     )
 
 
@@ -624,6 +658,7 @@ def write_results_md(root: Path, path: Path = RESULTS_MD, tasks=TASKS, ablations
         "results/fig2": "At the paper's scale (GPU, `make fig2`)",
         "results/fig2-cpu": "CPU version (`make fig2-cpu ENV=...`)",
         "results/fig2-cpu-300k": "CPU version, 300k steps (`make fig2-cpu-300k ENV=...`)",
+        "results/fig2-cpu-1m": "CPU version, 1M steps (`make fig2-cpu-1m ENV=...`)",
     }.get(str(root), f"`{root}`")
     block = [f"<!-- BEGIN fig2 {root} -->", f"## {title}", "", tables_markdown(root, tasks)]
     if ablations:

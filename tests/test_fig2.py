@@ -7,6 +7,7 @@ import csv
 import dataclasses
 import json
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
@@ -347,3 +348,52 @@ def test_the_300k_cpu_scale_is_the_cpu_scale_longer_on_fast_physics(fig2):
     same = dataclasses.replace(c_long, total_sim_steps=c_cpu.total_sim_steps, physics="brax")
     assert same == c_cpu and h_long == h_cpu
     assert fig2.build("hopper", long, physics="brax")[0].physics == "brax"  # --physics wins
+
+
+def test_a_cut_task_resumes_and_reports_the_wall_time_of_all_its_processes(
+    fig2, tmp_path, monkeypatch
+):
+    """A run cut after its second checkpoint (as a session's end cuts a 3-hour CPU run)
+    and run again resumes there: fig2.json counts the two processes, keeps the first
+    start, and its wall time is the two processes' time in all, not the last one's; the
+    curves are those of an uncut run (the sweep's resume)."""
+    demos_dir = tmp_path / "demos"
+    demos_dir.mkdir()
+    synthetic_demos().save(demos_dir / "halfcheetah.npz")
+    scale = dataclasses.replace(fig2.SCALES["cpu"], eval_every=1, checkpoint_every=1)
+    kw = dict(demos_dir=demos_dir, config_override=lambda c: TOY_DDPG, progress=False)
+    arms = [fig2.ARMS[0], {**fig2.ARMS[1], "values": {"pretrain_updates": 70.0}}]
+    whole = fig2.run_task("halfcheetah", scale, tmp_path / "whole", arms, 2, **kw)
+    real_save, saves = sweep.save_checkpoint, []
+
+    def save_then_cut(*a, **k):
+        real_save(*a, **k)
+        saves.append(1)
+        if len(saves) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep, "save_checkpoint", save_then_cut)
+    with pytest.raises(KeyboardInterrupt):
+        fig2.run_task("halfcheetah", scale, tmp_path / "cut", arms, 2, **kw)
+    out = tmp_path / "cut" / "halfcheetah"
+    first = json.loads((out / "fig2.json").read_text())
+    assert not first["complete"] and first["segments"] == 1 and first["wall_s_so_far"] > 0
+    assert "wall time so far" in fig2._settings_line(first, fig2.load_task(out))
+    monkeypatch.setattr(sweep, "save_checkpoint", real_save)
+    # the first process as if it had run for an hour: the total must carry it
+    (out / "fig2.json").write_text(json.dumps({**first, "wall_s_so_far": 3600.0}))
+    t0 = time.perf_counter()
+    fig2.run_task("halfcheetah", scale, tmp_path / "cut", arms, 2, **kw)
+    second = time.perf_counter() - t0
+    info = json.loads((out / "fig2.json").read_text())
+    assert info["complete"] and info["segments"] == 2 and len(info["resumed"]) == 1
+    assert info["started"] == first["started"]
+    assert info["wall_s"] == info["wall_s_so_far"]
+    assert 3600.0 < info["wall_s"] <= 3600.0 + second
+    assert "in 2 processes" in fig2._settings_line(info, fig2.load_task(out))
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["resumed_from"]["chunk"] == 2
+    a, b = fig2.load_curves(whole), fig2.load_curves(out)
+    assert a[0].tolist() == b[0].tolist() and a[2] == b[2]
+    for p in a[1]:
+        np.testing.assert_allclose(a[1][p], b[1][p], rtol=1e-5)

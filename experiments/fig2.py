@@ -310,12 +310,15 @@ def run_task(
         # the processes that ran it (a cut run resumed from its checkpoint adds one) and
         # their wall time so far, rewritten after every chunk: a run over several sessions
         # reports the time it took in all, the chunks redone since a checkpoint included
+        # (a run cut before its first checkpoint starts again: its time counts from there)
         "segments": old.get("segments", 1) + 1 if resuming else 1,
         "wall_s_so_far": float(old.get("wall_s_so_far", 0.0)) if resuming else 0.0,
     }
     if resuming:
         info["started"] = old.get("started", info["started"])
         info["resumed"] = [*old.get("resumed", []), time.strftime("%Y-%m-%dT%H:%M:%S%z")]
+        # a run cut before these records existed: its earlier time is not known
+        info["wall_s_partial"] = bool(old.get("wall_s_partial")) or "wall_s_so_far" not in old
     before = info["wall_s_so_far"]
     _write_json(info_path, info)
     print(
@@ -348,11 +351,13 @@ def run_task(
         complete=True,
         wall_s=wall,
         wall_s_so_far=wall,
-        sim_steps_per_s=res.sim_steps_per_s,
+        # every run's steps over the wall time of all processes (the sweep's own rate
+        # divides all steps by its last process's time)
+        sim_steps_per_s=res.sim_steps / wall,
         finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     )
     _write_json(info_path, info)
-    print(f"{task}: done in {info['wall_s']:.0f} s ({res.sim_steps_per_s:,.0f} sim steps/s)")
+    print(f"{task}: done in {wall:.0f} s ({info['sim_steps_per_s']:,.0f} sim steps/s)")
     return out
 
 
@@ -487,11 +492,12 @@ def _settings_line(info: dict, data: dict) -> str:
         done += f" Diverged and left out: {runs}."
     last = int(data["steps"][-1]) if data["steps"].size else 0
     wall = ""
+    at_least = "at least " if info.get("wall_s_partial") else ""
     if "wall_s" in info:
-        wall = f"; wall time {info['wall_s'] / 60:,.0f} min"
+        wall = f"; wall time {at_least}{info['wall_s'] / 60:,.0f} min"
     elif info.get("wall_s_so_far"):
-        wall = f"; wall time so far {info['wall_s_so_far'] / 60:,.0f} min"
-    if info.get("segments", 1) > 1:
+        wall = f"; wall time so far {at_least}{info['wall_s_so_far'] / 60:,.0f} min"
+    if wall and info.get("segments", 1) > 1:
         wall += f" in {info['segments']} processes (a cut run resumed)"
     return (
         f"{info.get('preset', '?')} preset: {cfg.get('num_envs', '?')} envs, "

@@ -353,47 +353,74 @@ def test_the_300k_cpu_scale_is_the_cpu_scale_longer_on_fast_physics(fig2):
 def test_a_cut_task_resumes_and_reports_the_wall_time_of_all_its_processes(
     fig2, tmp_path, monkeypatch
 ):
-    """A run cut after its second checkpoint (as a session's end cuts a 3-hour CPU run)
-    and run again resumes there: fig2.json counts the two processes, keeps the first
-    start, and its wall time is the two processes' time in all, not the last one's; the
-    curves are those of an uncut run (the sweep's resume)."""
+    """A run cut after a checkpoint (as a session's end cuts a 3-hour CPU run) and run
+    again resumes there, twice: fig2.json counts the processes, keeps the first start, and
+    its wall time is that of all processes, kept after every chunk, not the last one's; a
+    record from before these fields says its time is a lower bound; the curves are those
+    of an uncut run (the sweep's resume)."""
     demos_dir = tmp_path / "demos"
     demos_dir.mkdir()
     synthetic_demos().save(demos_dir / "halfcheetah.npz")
     scale = dataclasses.replace(fig2.SCALES["cpu"], eval_every=1, checkpoint_every=1)
-    kw = dict(demos_dir=demos_dir, config_override=lambda c: TOY_DDPG, progress=False)
+    six = dataclasses.replace(TOY_DDPG, total_sim_steps=600)  # 6 chunks
+    assert six.num_chunks == 6
+    kw = dict(demos_dir=demos_dir, config_override=lambda c: six, progress=False)
     arms = [fig2.ARMS[0], {**fig2.ARMS[1], "values": {"pretrain_updates": 70.0}}]
     whole = fig2.run_task("halfcheetah", scale, tmp_path / "whole", arms, 2, **kw)
-    real_save, saves = sweep.save_checkpoint, []
-
-    def save_then_cut(*a, **k):
-        real_save(*a, **k)
-        saves.append(1)
-        if len(saves) == 2:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(sweep, "save_checkpoint", save_then_cut)
-    with pytest.raises(KeyboardInterrupt):
-        fig2.run_task("halfcheetah", scale, tmp_path / "cut", arms, 2, **kw)
+    real_save = sweep.save_checkpoint
     out = tmp_path / "cut" / "halfcheetah"
-    first = json.loads((out / "fig2.json").read_text())
+    read = lambda: json.loads((out / "fig2.json").read_text())  # noqa: E731
+
+    def cut_after(saves: int, root=tmp_path / "cut") -> None:
+        done = []
+
+        def save_then_cut(*a, **k):
+            real_save(*a, **k)
+            done.append(1)
+            if len(done) == saves:
+                raise KeyboardInterrupt
+
+        monkeypatch.setattr(sweep, "save_checkpoint", save_then_cut)
+        with pytest.raises(KeyboardInterrupt):
+            fig2.run_task("halfcheetah", scale, root, arms, 2, **kw)
+        monkeypatch.setattr(sweep, "save_checkpoint", real_save)
+
+    cut_after(2)  # chunks 0-1 checkpointed
+    first = read()
     assert not first["complete"] and first["segments"] == 1 and first["wall_s_so_far"] > 0
     assert "wall time so far" in fig2._settings_line(first, fig2.load_task(out))
-    monkeypatch.setattr(sweep, "save_checkpoint", real_save)
-    # the first process as if it had run for an hour: the total must carry it
+    # the first process as if it had run for an hour: the totals must carry it, also while
+    # the second runs (it is cut too, after two more checkpoints)
     (out / "fig2.json").write_text(json.dumps({**first, "wall_s_so_far": 3600.0}))
     t0 = time.perf_counter()
+    cut_after(2)
+    second = read()
+    assert not second["complete"] and second["segments"] == 2
+    assert 3600.0 < second["wall_s_so_far"] <= 3600.0 + time.perf_counter() - t0
+    assert second["started"] == first["started"] and len(second["resumed"]) == 1
+    assert not second["wall_s_partial"]
+    line = fig2._settings_line(second, fig2.load_task(out))
+    assert "wall time so far 6" in line and "in 2 processes" in line  # 60-61 min
     fig2.run_task("halfcheetah", scale, tmp_path / "cut", arms, 2, **kw)
-    second = time.perf_counter() - t0
-    info = json.loads((out / "fig2.json").read_text())
-    assert info["complete"] and info["segments"] == 2 and len(info["resumed"]) == 1
-    assert info["started"] == first["started"]
-    assert info["wall_s"] == info["wall_s_so_far"]
-    assert 3600.0 < info["wall_s"] <= 3600.0 + second
-    assert "in 2 processes" in fig2._settings_line(info, fig2.load_task(out))
+    info = read()
+    assert info["complete"] and info["segments"] == 3 and len(info["resumed"]) == 2
+    assert info["wall_s"] == info["wall_s_so_far"] > second["wall_s_so_far"]
+    assert not info["wall_s_partial"]
+    assert info["sim_steps_per_s"] == pytest.approx(2 * 2 * 600 / info["wall_s"])
     manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["resumed_from"]["chunk"] == 2
+    assert manifest["resumed_from"]["chunk"] == 4
     a, b = fig2.load_curves(whole), fig2.load_curves(out)
     assert a[0].tolist() == b[0].tolist() and a[2] == b[2]
     for p in a[1]:
         np.testing.assert_allclose(a[1][p], b[1][p], rtol=1e-5)
+    # a cut run whose record is from before these fields: its earlier time is unknown, and
+    # the tables say the total is a lower bound
+    out = tmp_path / "old" / "halfcheetah"
+    cut_after(2, root=tmp_path / "old")
+    older = {k: v for k, v in read().items() if k not in ("segments", "wall_s_so_far")}
+    (out / "fig2.json").write_text(json.dumps(older))
+    cut_after(1, root=tmp_path / "old")
+    resumed = read()
+    assert resumed["wall_s_partial"] and resumed["segments"] == 2
+    line = fig2._settings_line({**resumed, "wall_s_so_far": 60.0}, fig2.load_task(out))
+    assert "wall time so far at least 1 min in 2 processes" in line

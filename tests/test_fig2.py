@@ -356,8 +356,8 @@ def test_a_cut_task_resumes_and_reports_the_wall_time_of_all_its_processes(
     """A run cut after a checkpoint (as a session's end cuts a 3-hour CPU run) and run
     again resumes there, twice: fig2.json counts the processes, keeps the first start, and
     its wall time is that of all processes, kept after every chunk, not the last one's; a
-    record from before these fields says its time is a lower bound; the curves are those
-    of an uncut run (the sweep's resume)."""
+    record from before these fields says its time is a lower bound. (That the curves are
+    those of an uncut run is the sweep's test.)"""
     demos_dir = tmp_path / "demos"
     demos_dir.mkdir()
     synthetic_demos().save(demos_dir / "halfcheetah.npz")
@@ -366,7 +366,6 @@ def test_a_cut_task_resumes_and_reports_the_wall_time_of_all_its_processes(
     assert six.num_chunks == 6
     kw = dict(demos_dir=demos_dir, config_override=lambda c: six, progress=False)
     arms = [fig2.ARMS[0], {**fig2.ARMS[1], "values": {"pretrain_updates": 70.0}}]
-    whole = fig2.run_task("halfcheetah", scale, tmp_path / "whole", arms, 2, **kw)
     real_save = sweep.save_checkpoint
     out = tmp_path / "cut" / "halfcheetah"
     read = lambda: json.loads((out / "fig2.json").read_text())  # noqa: E731
@@ -409,10 +408,8 @@ def test_a_cut_task_resumes_and_reports_the_wall_time_of_all_its_processes(
     assert info["sim_steps_per_s"] == pytest.approx(2 * 2 * 600 / info["wall_s"])
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["resumed_from"]["chunk"] == 4
-    a, b = fig2.load_curves(whole), fig2.load_curves(out)
-    assert a[0].tolist() == b[0].tolist() and a[2] == b[2]
-    for p in a[1]:
-        np.testing.assert_allclose(a[1][p], b[1][p], rtol=1e-5)
+    steps, curves, _ = fig2.load_curves(out)  # every snapshot's evaluation, once
+    assert steps.tolist() == six.eval_snapshot_steps() and np.isfinite(curves[1]).all()
     # a cut run whose record is from before these fields: its earlier time is unknown, and
     # the tables say the total is a lower bound
     out = tmp_path / "old" / "halfcheetah"

@@ -868,7 +868,9 @@ def main(argv=None) -> None:
         return
     scale = SCALES[a.scale]
     root = Path(a.root or scale.root)
-    tasks = [x.strip() for x in (a.tasks or ",".join(TASKS)).split(",") if x.strip()]
+    # the ablation grid's task is halfcheetah unless named; Figure 2's, all three
+    default = "halfcheetah" if a.ablations else ",".join(TASKS)
+    tasks = [x.strip() for x in (a.tasks or default).split(",") if x.strip()]
     bad = [x for x in tasks if x not in TASKS]
     if bad:
         raise SystemExit(f"unknown task(s) {bad}; known: {', '.join(TASKS)}")
@@ -887,7 +889,7 @@ def main(argv=None) -> None:
             raise SystemExit(f"--demo-batch-size must be >= 1, got {a.demo_batch_size}")
         override = functools.partial(dataclasses.replace, demo_batch_size=a.demo_batch_size)
     if a.ablations:
-        task = "halfcheetah" if a.tasks is None else tasks[0]
+        task = tasks[0]
         if len(tasks) != 1:
             raise SystemExit(f"--ablations runs one task's grid at a time, got --tasks {a.tasks}")
         if task != "halfcheetah" and a.ablation_dir == "ablations":

@@ -188,6 +188,21 @@ def test_each_ablation_program_gets_its_table_and_figure(fig2, tmp_path):
             fig2.main(["run", "--scale", "cpu", "--ablations", *bad])
 
 
+def test_the_ablation_grid_runs_on_halfcheetah_unless_a_task_is_named(fig2, monkeypatch):
+    """`make fig2-ablations` names no task: the grid runs on halfcheetah, one program."""
+    calls = []
+    monkeypatch.setattr(fig2, "run_task", lambda task, *a, **k: calls.append((task, k)))
+    fig2.main(["run", "--scale", "cpu", "--ablations", "--no-plot"])
+    assert [(t, k["out_name"]) for t, k in calls] == [("halfcheetah", "ablations")]
+    calls.clear()
+    fig2.main(["run", "--scale", "cpu", "--ablations", "--tasks", "hopper", "--no-plot",
+               "--ablation-dir", "ablations-hopper"])  # fmt: skip
+    assert [(t, k["out_name"]) for t, k in calls] == [("hopper", "ablations-hopper")]
+    calls.clear()
+    fig2.main(["run", "--scale", "cpu", "--no-plot"])  # Figure 2 itself: all three tasks
+    assert [t for t, _ in calls] == list(fig2.TASKS)
+
+
 def test_pretraining_ends_where_each_arm_stops(fig2):
     """The figure's vertical lines: one black line for the paper's length, however many arms
     use it; an arm of another length gets its own, in its colour; none for the baseline or

@@ -23,7 +23,8 @@ steps: ``--modes folded,none`` in one call and ``--modes separate`` in another f
 10-minute limit). Plain argparse, no tyro: it runs where only jax and brax are installed.
 
     python experiments/bench_eval.py [--preset gpu] [--total-sim-steps 200000]
-        [--eval-every-steps 10000] [--modes folded,separate,none] [--out FILE]
+        [--eval-every-steps 10000] [--modes folded,separate,none] [--physics fast]
+        [--out FILE]
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from pathlib import Path
 import jax
 
 from jaxpre.agents import ddpg, ddpg_config, eval_slots
+from jaxpre.envs.physics import PHYSICS
 from jaxpre.train import device_info, git_revision
 
 
@@ -125,6 +127,7 @@ def main():
     p.add_argument("--eval-every-steps", type=int, default=10_000)
     p.add_argument("--eval-envs", type=int, default=10)
     p.add_argument("--modes", default="folded,separate,none")
+    p.add_argument("--physics", default=None, choices=PHYSICS, help="default: the preset's")
     p.add_argument("--out", default=None)
     a = p.parse_args()
     base = dataclasses.replace(
@@ -132,6 +135,7 @@ def main():
         env=a.env,
         total_sim_steps=a.total_sim_steps,
         eval_envs=a.eval_envs,
+        **({} if a.physics is None else {"physics": a.physics}),
     )
     dev = device_info()
     card = dev["kind"].replace(" ", "-")

@@ -92,6 +92,7 @@ SCALES = {
             log_std_init=-0.5,
             eval_envs=4,
             eval_every_steps=10_000,
+            physics="brax",  # as its committed results ran, before 'fast' became the default
         ),
         QUICKSTART_HYPER.replace(policy_lr=5e-4, critic_lr=5e-4, replay_ratio=4.0),
         5,

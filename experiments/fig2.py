@@ -19,7 +19,8 @@ simulation steps; an evaluation of 10 deterministic episodes every 10,000 steps,
 into training: see the README's "How evaluation works"); ``cpu`` is the version a 2-core
 CPU can rerun ('quickstart' preset: 16 envs, 8 updates per step, (64, 64) networks; 120k
 simulation steps; 4 evaluation episodes every 10k steps, evaluated apart from training,
-which is cheaper on a CPU, where every evaluation env costs its physics). Both use
+which is cheaper on a CPU, where every evaluation env costs its physics; the 'brax' physics,
+as its results ran before 'fast' became the default; ``gpu`` takes the default). Both use
 the 'tuned' hyperparameters, lambda_Q = lambda_pi = 1 and the paper's 30,000 pretraining
 updates (60,000 simulation steps), 8 seeds per arm, and the demonstrations in
 ``data/demos/<task>.npz``. ``cpu-300k`` is ``cpu`` run to 300k simulation steps on the
@@ -87,7 +88,10 @@ SCALES = {
     "gpu": Scale("gpu", 100, 10_000, 0, 1_000_000, 8, 4, "results/fig2", "the paper's scale"),
     # 16 envs x 125 iterations = 2,000 steps per chunk, a separate evaluation every 5th
     # (a checkpoint every 5 chunks: 16 small buffers, and a 2-core run is easily cut)
-    "cpu": Scale("quickstart", 125, 0, 5, 120_000, 8, 4, "results/fig2-cpu", "CPU version", 5),
+    # (on 'brax' physics: results/fig2-cpu ran before 'fast' became the default)
+    "cpu": Scale(
+        "quickstart", 125, 0, 5, 120_000, 8, 4, "results/fig2-cpu", "CPU version", 5, physics="brax"
+    ),
 }
 # the CPU version 2.5x as long, on the 'fast' physics (2.8x faster per step on 2 cores)
 SCALES["cpu-300k"] = dataclasses.replace(

@@ -33,6 +33,13 @@ def test_expected_updates_match_simulated_draws(cc, scale):
     assert cc.expected_updates(capped, rr) < iterations * 3
 
 
+def test_each_scale_keeps_the_physics_its_committed_results_ran_on(cc):
+    """The CPU scale's results (results/acer-continuous) ran on 'brax', before 'fast' became
+    the default: rerunning it reproduces them only if it names 'brax'."""
+    assert cc.SCALES["cpu"].config.physics == "brax"
+    assert cc.SCALES["gpu"].config.physics == "fast"
+
+
 def test_arms_differ_in_the_pretraining_length_alone(cc):
     s = cc.SCALES["cpu"]
     base = cc.arm_hyper(s, s.config, "baseline")

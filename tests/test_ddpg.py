@@ -254,8 +254,9 @@ def test_toy_env_against_a_numpy_reference():
         x, t = np.where(done[:, None], x0, nxt), np.where(done, 0, t)
         terminated, truncated = terminated + term.sum(), truncated + trunc.sum()
     assert terminated >= 1 and truncated >= 1  # both ends of an episode were taken
-    with pytest.raises(ConfigError, match="no MJX physics"):
-        make_env("toy", physics="fast")
+    with pytest.raises(ConfigError, match="no MJX physics to run on Warp"):
+        make_env("toy", physics="warp")
+    assert make_env("toy", physics="fast").physics == "fast"  # the default: nothing to set
 
 
 @pytest.mark.parametrize("name", ["hopper", "walker2d", "halfcheetah"])

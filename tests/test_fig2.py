@@ -290,9 +290,12 @@ def test_tiny_task_runs_as_one_sweep_reads_its_snapshots_and_is_skipped_once_com
     smaller = dict(kw, config_override=lambda c: dataclasses.replace(TOY_DDPG, demo_batch_size=2))
     with pytest.raises(SystemExit, match=r"complete run of other settings .* demo batch"):
         fig2.run_task("halfcheetah", scale, tmp_path / "root", arms, 2, **smaller)
-    fast = dict(kw, config_override=lambda c: dataclasses.replace(TOY_DDPG, physics="fast"))
-    with pytest.raises(SystemExit, match=r"complete run of other settings .* 'brax'\)"):
-        fig2.run_task("halfcheetah", scale, tmp_path / "root", arms, 2, **fast)
+    other = "brax" if TOY_DDPG.physics != "brax" else "fast"  # not the run's physics
+    moved = dict(kw, config_override=lambda c: dataclasses.replace(TOY_DDPG, physics=other))
+    with pytest.raises(
+        SystemExit, match=rf"complete run of other settings .* '{TOY_DDPG.physics}'\)"
+    ):
+        fig2.run_task("halfcheetah", scale, tmp_path / "root", arms, 2, **moved)
     assert (out / "curves.csv").stat().st_mtime_ns == before
     # a cut run (its checkpoint there) asked to go on with other arms: refused before
     # fig2.json's arm -> point map is rewritten, which would relabel the rows it has
@@ -358,7 +361,8 @@ def test_the_300k_cpu_scale_is_the_cpu_scale_longer_on_fast_physics(fig2):
     c_cpu, h_cpu = fig2.build("hopper", cpu)
     c_long, h_long = fig2.build("hopper", long)
     assert c_long.total_sim_steps == 300_000 and c_long.physics == "fast"
-    assert c_cpu.physics == "brax"  # the preset's
+    assert c_cpu.physics == "brax"  # named: results/fig2-cpu ran before 'fast' was the default
+    assert fig2.build("hopper", fig2.SCALES["gpu"])[0].physics == "fast"  # the default's
     # the rest is the CPU scale's: the same program but for the run length and the physics
     same = dataclasses.replace(c_long, total_sim_steps=c_cpu.total_sim_steps, physics="brax")
     assert same == c_cpu and h_long == h_cpu

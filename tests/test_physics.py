@@ -64,6 +64,9 @@ def test_default_setting_is_one_constant():
     from jaxpre.cli.train import TrainDDPG
 
     assert physics.DEFAULT_PHYSICS in physics.PHYSICS
+    # a default runs everywhere: not 'warp' (a CUDA GPU only), and the toy env takes it
+    assert physics.DEFAULT_PHYSICS != "warp"
+    assert make_env("toy").physics == physics.DEFAULT_PHYSICS
     assert DDPGConfig().physics == physics.DEFAULT_PHYSICS
     assert TrainDDPG().physics == physics.DEFAULT_PHYSICS
     assert SweepDDPG().physics == physics.DEFAULT_PHYSICS

@@ -168,24 +168,28 @@ def make_env(
         raise ConfigError(f"unknown backend {backend!r}: choose one of {', '.join(BACKENDS)}")
     if physics not in PHYSICS:
         raise ConfigError(f"unknown physics {physics!r}: choose one of {', '.join(PHYSICS)}")
-    if physics != "brax" and backend != "mjx":
+    if physics != "brax" and backend != "mjx" and name != TOY:
         raise ConfigError(
             f"physics={physics!r} sets MJX solver options and needs backend='mjx', "
-            f"got backend={backend!r}"
+            f"got backend={backend!r}: pass physics='brax' (--physics brax) for Brax's "
+            f"{backend!r} pipeline"
         )
     if num_envs < 1 or episode_length < 1:
         raise ConfigError(
             f"num_envs and episode_length must be >= 1, got {num_envs}, {episode_length}"
         )
     if name == TOY:
-        if physics != "brax":
-            raise ConfigError(f"the {TOY!r} env has no MJX physics to set: physics must be 'brax'")
+        if physics == "warp":  # brax and fast only set solver options, which toy has none of
+            raise ConfigError(
+                f"the {TOY!r} env has no MJX physics to run on Warp: use 'brax' or 'fast'"
+            )
         return VecEnv(
             name=name,
             backend=backend,
             num_envs=num_envs,
             episode_length=episode_length,
             env=ToyEnv(),
+            physics=physics,
         )
     if physics == "warp":
         require_warp()

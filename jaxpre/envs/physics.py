@@ -3,11 +3,12 @@
 ``physics`` is chosen per run (``make_env(..., physics=...)``, ``DDPGConfig.physics``,
 ``--physics`` on the command line):
 
-* ``brax``: Brax's own MJX models, unchanged. hopper, walker2d and halfcheetah leave MJX at
-  their XMLs' options: Newton, 4 solver iterations, 50 line-search iterations (MuJoCo's
-  default), Euler damping on.
-* ``fast``: the same models with per-task solver options (``FAST_OPTIONS``), chosen by
-  measuring the dynamics against MuJoCo C (see the README and ``tests/test_physics.py``).
+* ``brax``: Brax's own MJX models, unchanged (the default before ``fast`` was measured).
+  hopper, walker2d and halfcheetah leave MJX at their XMLs' options: Newton, 4 solver
+  iterations, 50 line-search iterations (MuJoCo's default), Euler damping on.
+* ``fast`` (the default, ``DEFAULT_PHYSICS``): the same models with per-task solver options
+  (``FAST_OPTIONS``), chosen by measuring the dynamics against MuJoCo C (see the README and
+  ``tests/test_physics.py``).
   Under ``vmap`` MJX's line search runs all of its ``ls_iterations`` passes in every env
   (a ``lax.scan`` around a ``lax.cond`` that becomes a select), and the solver's
   ``while_loop`` waits for the slowest env, so these counts set the cost of a step.
@@ -24,9 +25,13 @@ import dataclasses
 from jaxpre.errors import ConfigError
 
 PHYSICS = ("brax", "fast", "warp")
-# The default setting of every run. Switch it here (one line) once the GPU benchmark has
-# shown which setting is fastest while passing the faithfulness tests.
-DEFAULT_PHYSICS = "brax"
+# The default setting of every run: the fastest that passes the faithfulness tests and runs
+# everywhere. On an H200 'fast' stepped the three tasks 3.6-4.9x faster than 'brax' at 128
+# envs (results/bench/physics-NVIDIA-H200.json), on the 2-core CPU 2.4-5.6x; 'warp' needs a
+# CUDA GPU, so it cannot be a default. Runs from before the switch (and results committed
+# from them) used 'brax': their manifests say so, and the experiment scales that made them
+# name it.
+DEFAULT_PHYSICS = "fast"
 
 
 @dataclasses.dataclass(frozen=True)

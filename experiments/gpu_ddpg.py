@@ -3,7 +3,8 @@
     python experiments/gpu_ddpg.py experts [ENV ...] [--no-eval]   # data/experts/ENV
     python experiments/gpu_ddpg.py demos ENV [EPISODES] [EPISODE_LENGTH]
     python experiments/gpu_ddpg.py baseline1m [LR_PRESET ...]
-    python experiments/gpu_ddpg.py experts-seeds OUT ENV [ENV ...]   # several seeds vmapped
+    python experiments/gpu_ddpg.py experts-seeds OUT ENV [ENV ...] [--preset gpu] [--seeds N]
+        [--steps N]                                  # several seeds vmapped, best snapshot kept
     python experiments/gpu_ddpg.py fig2-deferred OUT ENV [SEEDS]      # Figure 2, one task
 
 Each job writes its logs and manifests under results/ and prints one summary line per run.
@@ -25,6 +26,7 @@ from pathlib import Path
 import jax
 
 from jaxpre.agents import ddpg, ddpg_config
+from jaxpre.cli.demos import policy_physics
 from jaxpre.demos import collect as demo_collect
 from jaxpre.demos import format as demo_format
 from jaxpre.drivers import ddpg as ddpg_driver
@@ -41,6 +43,13 @@ WIDE = dataclasses.replace(
     eval_every_steps=0,
 )
 EXPERT_STEPS = 300_000
+# the experts' settings by name (``experts-seeds --preset``): the wide batch, or the 'gpu'
+# preset of Figure 2 (128 envs, 64 updates per step), which learned walker2d better there
+# (the baseline's mean 1,208 at 1M steps, against the wide batch's best snapshot, 980)
+EXPERT_PRESETS = {
+    "gpu-wide": WIDE,
+    "gpu": dataclasses.replace(ddpg_config.CONFIG_PRESETS["gpu"], eval_every_steps=0),
+}
 
 
 def _keep(run_dir: str, dest: str):
@@ -83,9 +92,12 @@ def experts(envs, evaluate=True):
         )
 
 
-def experts_seeds(out, envs, seeds=4, steps=1_000_000, snap_every=2, episodes=10):
-    """Experts from ``seeds`` vmapped wide-batch runs per task, with no evaluation during
-    training: the actor is copied to the host every ``snap_every`` chunks, and all the
+def experts_seeds(
+    out, envs, seeds=4, steps=1_000_000, snap_every=None, episodes=10, preset="gpu-wide"
+):
+    """Experts from ``seeds`` vmapped baseline runs per task (``EXPERT_PRESETS[preset]``),
+    with no evaluation during training: the actor is copied to the host every
+    ``snap_every`` chunks (default: every 51,200 simulation steps or so), and all the
     snapshots of all seeds are evaluated at the end in ONE vmapped evaluation (a batched
     MJX step costs about the same at 10 envs as at 1000, so this costs one evaluation's
     wall time). The best (snapshot, seed) is kept as data/experts/ENV and records
@@ -99,7 +111,8 @@ def experts_seeds(out, envs, seeds=4, steps=1_000_000, snap_every=2, episodes=10
         t0 = time.time()
         o = Path(out) / env
         o.mkdir(parents=True, exist_ok=True)
-        cfg = dataclasses.replace(WIDE, env=env, total_sim_steps=steps)
+        cfg = dataclasses.replace(EXPERT_PRESETS[preset], env=env, total_sim_steps=steps)
+        every = snap_every or max(1, round(51_200 / cfg.sim_steps_per_chunk))
         hyper_p = ddpg_config.PRESETS["tuned"]
         agent = ddpg.make_ddpg(cfg)
         hyper = jax.tree.map(lambda *x: jnp.stack(x), *[hyper_p.as_arrays()] * seeds)
@@ -112,7 +125,7 @@ def experts_seeds(out, envs, seeds=4, steps=1_000_000, snap_every=2, episodes=10
             row = {k: np.asarray(v).tolist() for k, v in jax.device_get(m).items()}
             row["wall_s"] = time.time() - t0
             rows.append(row)
-            if (c + 1) % snap_every == 0 or c == cfg.num_chunks - 1:
+            if (c + 1) % every == 0 or c == cfg.num_chunks - 1:
                 snaps.append((c, int(row["sim_steps"][0]), jax.device_get(state.actor)))
             (o / "train_rows.json").write_text(json.dumps(rows))
         t_train = time.time() - t0
@@ -133,6 +146,7 @@ def experts_seeds(out, envs, seeds=4, steps=1_000_000, snap_every=2, episodes=10
             "env": env,
             "seeds": seeds,
             "config": dataclasses.asdict(cfg),
+            "preset": preset,
             "hyper_preset": "tuned",
             "device": jax.devices()[0].device_kind,
             "snapshot_chunks": [s[0] for s in snaps],
@@ -160,7 +174,7 @@ def experts_seeds(out, envs, seeds=4, steps=1_000_000, snap_every=2, episodes=10
             cfg,
             rows_best,
             extra={
-                "preset": "gpu-wide",
+                "preset": preset,
                 "hyper_preset": "tuned",
                 "seed": int(s_best),
                 "seeds_trained": seeds,
@@ -259,9 +273,16 @@ def fig2_deferred(out, env, seeds=8, steps=1_000_000, pretrain=30_000, eval_bloc
 
 
 def collect(env_name, episodes=10, episode_length=1000):
+    """Demonstrations of data/experts/ENV, in the physics it was trained in (as `jaxpre demos
+    collect`: 'brax' for a policy saved before policies recorded it)."""
     actor_fn, params, meta = load_policy(f"data/experts/{env_name}")
+    physics = policy_physics(meta)
     env = make_env(
-        env_name, backend=meta["backend"], num_envs=episodes, episode_length=episode_length
+        env_name,
+        backend=meta["backend"],
+        num_envs=episodes,
+        episode_length=episode_length,
+        physics=physics,
     )
     t = time.time()
     d = demo_collect.collect(
@@ -270,7 +291,7 @@ def collect(env_name, episodes=10, episode_length=1000):
         jax.random.PRNGKey(1),
         episodes,
         policy_source=f"data/experts/{env_name}",
-        extra={"policy": meta},
+        extra={"policy": meta, "physics": physics},
     )
     out = f"data/demos/{env_name}.npz"
     d.save(out)
@@ -330,6 +351,22 @@ def _dump(rows, presets, seeds, cfg):
         )
 
 
+def experts_seeds_args(args):
+    """``OUT ENV [ENV ...] [--preset P] [--seeds N] [--steps N]`` -> experts_seeds' arguments."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="gpu_ddpg.py experts-seeds")
+    p.add_argument("out")
+    p.add_argument("envs", nargs="+")
+    p.add_argument("--preset", default="gpu-wide", choices=sorted(EXPERT_PRESETS))
+    p.add_argument("--seeds", type=int, default=4)
+    p.add_argument("--steps", type=int, default=1_000_000)
+    a = p.parse_args(args)
+    if a.seeds < 1 or a.steps < 1:
+        p.error(f"--seeds and --steps must be >= 1, got {a.seeds}, {a.steps}")
+    return a.out, a.envs, a.seeds, a.steps, None, 10, a.preset
+
+
 if __name__ == "__main__":
     job, args = sys.argv[1], sys.argv[2:]
     print(json.dumps({"device": str(jax.devices()[0].device_kind), "job": job, "args": args}))
@@ -337,8 +374,8 @@ if __name__ == "__main__":
         experts([a for a in args if a != "--no-eval"], evaluate="--no-eval" not in args)
     elif job == "demos":
         collect(args[0], *(int(a) for a in args[1:]))
-    elif job == "experts-seeds":
-        experts_seeds(args[0], args[1:])  # OUT first: e.g. $JOB_OUT of gpu_job.sh
+    elif job == "experts-seeds":  # OUT first: e.g. $JOB_OUT of gpu_job.sh
+        experts_seeds(*experts_seeds_args(args))
     elif job == "fig2-deferred":
         fig2_deferred(args[0], args[1], *(int(a) for a in args[2:]))
     elif job == "baseline1m":

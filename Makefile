@@ -185,7 +185,7 @@ bench-physics: $(STAMP)
 # jaxpre DDPG against the peers a user would pick instead (rejax TD3, Brax SAC) and the
 # physical floors, matched settings, at 128 and 1024 envs (CPU: 16); JSON to
 # results/bench/peers-CARD.json. The peers need `pip install -e '.[bench]'` (a peer that is
-# missing gets a "not installed" row). PEERS_ARGS="--physics fast --max-minutes 50" etc.
+# missing gets a "not installed" row). PEERS_ARGS="--physics brax --max-minutes 50" etc.
 PEERS_ARGS ?=
 bench-peers: $(STAMP)
 	$(BIN)/python experiments/bench_peers.py $(PEERS_ARGS)

@@ -29,6 +29,7 @@ import jax
 
 from jaxpre.agents import ddpg, ddpg_config
 from jaxpre.demos.format import random_demonstrations
+from jaxpre.envs.physics import DEFAULT_PHYSICS, PHYSICS
 from jaxpre.train import device_info, git_revision
 
 
@@ -39,7 +40,7 @@ def timed(f, *a):
     return out, time.perf_counter() - t
 
 
-def bench_one(env_name: str, num_envs: int, iters: int) -> dict:
+def bench_one(env_name: str, num_envs: int, iters: int, physics: str = DEFAULT_PHYSICS) -> dict:
     cfg = dataclasses.replace(
         ddpg_config.CONFIG_PRESETS["gpu"],
         env=env_name,
@@ -48,6 +49,7 @@ def bench_one(env_name: str, num_envs: int, iters: int) -> dict:
         iterations_per_chunk=iters,
         buffer_size=1_000_000,
         eval_every_steps=0,  # training alone (experiments/bench_eval.py times evaluation)
+        physics=physics,
     )
     agent0 = ddpg.make_ddpg(cfg)
     env = agent0.env
@@ -111,6 +113,8 @@ def main():
     p.add_argument("--envs", default="halfcheetah,hopper,walker2d")
     p.add_argument("--num-envs", default="128,1024")
     p.add_argument("--iters", type=int, default=20)
+    # the committed results/bench/ddpg-*.json ran on 'brax', before 'fast' was the default
+    p.add_argument("--physics", default=DEFAULT_PHYSICS, choices=PHYSICS)
     p.add_argument("--out", default=None)
     a = p.parse_args()
     dev = device_info()
@@ -122,11 +126,12 @@ def main():
         "git_revision": git_revision(),
         "jax": jax.__version__,
         "command": "python experiments/bench_ddpg.py",
+        "physics": a.physics,
         "results": [],
     }
     for e in a.envs.split(","):
         for n in (int(x) for x in a.num_envs.split(",")):
-            r = bench_one(e, n, a.iters)
+            r = bench_one(e, n, a.iters, a.physics)
             report["results"].append(r)
             out.write_text(json.dumps(report, indent=2))
             print(

@@ -73,7 +73,7 @@ def main(argv=None) -> dict:
         help="also time pretraining chunks with a network pass per expert term "
         "(batched_passes=False)",
     )
-    p.add_argument("--physics", default=None, help="physics setting (default: the preset's)")
+    p.add_argument("--physics", default=None, help="physics setting (default: the scale's)")
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
     if a.seeds < 1 or a.reps < 1:

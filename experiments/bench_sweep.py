@@ -22,6 +22,7 @@ from pathlib import Path
 import jax
 
 from jaxpre.agents import ddpg_config
+from jaxpre.envs.physics import DEFAULT_PHYSICS, PHYSICS
 from jaxpre.sweep import batch_hyper, make_program, run_keys
 from jaxpre.train import device_info, git_revision
 
@@ -31,12 +32,15 @@ def main():
     p.add_argument("--seeds", default="1,8,32,128")
     p.add_argument("--chunks", type=int, default=4)
     p.add_argument("--iterations-per-chunk", type=int, default=100)
+    # the committed results/bench/sweep-*.json ran on 'brax', before 'fast' was the default
+    p.add_argument("--physics", default=DEFAULT_PHYSICS, choices=PHYSICS)
     p.add_argument("--out", default=None)
     a = p.parse_args()
     base = ddpg_config.CONFIG_PRESETS["gpu"]
     cfg = dataclasses.replace(
         base,
         env="halfcheetah",
+        physics=a.physics,
         iterations_per_chunk=a.iterations_per_chunk,
         eval_every_steps=0,  # training alone (experiments/bench_eval.py times evaluation)
     )

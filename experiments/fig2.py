@@ -79,7 +79,7 @@ class Scale:
     root: str
     note: str
     checkpoint_every: int = 25  # chunks between sweep checkpoints (a cut run resumes there)
-    physics: str | None = None  # the physics setting (None: the preset's); --physics overrides
+    physics: str | None = None  # the physics setting (None: the default); --physics overrides
 
 
 SCALES = {
@@ -516,7 +516,7 @@ def _settings_line(info: dict, data: dict) -> str:
         f"{info.get('eval_episodes', '?')} deterministic episodes every "
         f"{info.get('eval_interval_sim_steps', 0):,}; demonstrations' mean return "
         f"{info.get('demo_return', nan):,.1f}; {cfg.get('backend', '?')} backend, "
-        f"{cfg.get('physics', '?')} physics; "
+        f"{cfg.get('physics', 'brax')} physics; "  # a run from before it was recorded: brax
         f"device: {info.get('card', '?')}" + f"{wall}.{done}"
     )
 
@@ -829,7 +829,7 @@ def main(argv=None) -> None:
     )
     r.add_argument("--force", action="store_true", help="rerun tasks marked complete")
     r.add_argument(
-        "--physics", default=None, help="physics setting (brax, fast, warp; default: the preset's)"
+        "--physics", default=None, help="physics setting (brax, fast, warp; default: the scale's)"
     )
     r.add_argument(
         "--checkpoint-every",
@@ -893,9 +893,9 @@ def main(argv=None) -> None:
             raise SystemExit(f"--demo-batch-size must be >= 1, got {a.demo_batch_size}")
         override = functools.partial(dataclasses.replace, demo_batch_size=a.demo_batch_size)
     if a.ablations:
-        task = tasks[0]
         if len(tasks) != 1:
             raise SystemExit(f"--ablations runs one task's grid at a time, got --tasks {a.tasks}")
+        task = tasks[0]
         if task != "halfcheetah" and a.ablation_dir == "ablations":
             raise SystemExit(
                 f"{root / 'ablations'} is halfcheetah's grid: name {task}'s program's folder "

@@ -4,7 +4,7 @@
     python experiments/gpu_ddpg.py demos ENV [EPISODES] [EPISODE_LENGTH]
     python experiments/gpu_ddpg.py baseline1m [LR_PRESET ...]
     python experiments/gpu_ddpg.py experts-seeds OUT ENV [ENV ...] [--preset gpu] [--seeds N]
-        [--steps N]                                  # several seeds vmapped, best snapshot kept
+        [--steps N] [--physics brax]                 # several seeds vmapped, best snapshot kept
     python experiments/gpu_ddpg.py fig2-deferred OUT ENV [SEEDS]      # Figure 2, one task
 
 Each job writes its logs and manifests under results/ and prints one summary line per run.
@@ -31,6 +31,7 @@ from jaxpre.demos import collect as demo_collect
 from jaxpre.demos import format as demo_format
 from jaxpre.drivers import ddpg as ddpg_driver
 from jaxpre.envs.brax import make_env
+from jaxpre.envs.physics import DEFAULT_PHYSICS, PHYSICS
 from jaxpre.policies import load_policy
 
 # these jobs evaluate on their own (separately, or all snapshots at the end): no folded
@@ -93,7 +94,14 @@ def experts(envs, evaluate=True):
 
 
 def experts_seeds(
-    out, envs, seeds=4, steps=1_000_000, snap_every=None, episodes=10, preset="gpu-wide"
+    out,
+    envs,
+    seeds=4,
+    steps=1_000_000,
+    snap_every=None,
+    episodes=10,
+    preset="gpu-wide",
+    physics=DEFAULT_PHYSICS,
 ):
     """Experts from ``seeds`` vmapped baseline runs per task (``EXPERT_PRESETS[preset]``),
     with no evaluation during training: the actor is copied to the host every
@@ -111,7 +119,9 @@ def experts_seeds(
         t0 = time.time()
         o = Path(out) / env
         o.mkdir(parents=True, exist_ok=True)
-        cfg = dataclasses.replace(EXPERT_PRESETS[preset], env=env, total_sim_steps=steps)
+        cfg = dataclasses.replace(
+            EXPERT_PRESETS[preset], env=env, total_sim_steps=steps, physics=physics
+        )
         every = snap_every or max(1, round(51_200 / cfg.sim_steps_per_chunk))
         hyper_p = ddpg_config.PRESETS["tuned"]
         agent = ddpg.make_ddpg(cfg)
@@ -201,7 +211,10 @@ def fig2_deferred(out, env, seeds=8, steps=1_000_000, pretrain=30_000, eval_bloc
     t0 = time.time()
     o = Path(out)
     o.mkdir(parents=True, exist_ok=True)
-    cfg = dataclasses.replace(ddpg_config.CONFIG_PRESETS["gpu"], env=env, total_sim_steps=steps)
+    # on 'brax', as results/fig2/halfcheetah-h100-partial ran (before 'fast' was the default)
+    cfg = dataclasses.replace(
+        ddpg_config.CONFIG_PRESETS["gpu"], env=env, total_sim_steps=steps, physics="brax"
+    )
     d = demo_format.load(
         f"data/demos/{env}.npz",
         env=make_env(env, backend=cfg.backend),
@@ -308,7 +321,8 @@ def baseline1m(presets, seeds=1, eval_every=20):
     import numpy as np
 
     presets = presets or ["paper", "lillicrap", "tuned"]
-    cfg = dataclasses.replace(WIDE, env="halfcheetah", total_sim_steps=1_000_000)
+    # on 'brax', as results/ddpg_halfcheetah_1m ran (before 'fast' was the default)
+    cfg = dataclasses.replace(WIDE, env="halfcheetah", total_sim_steps=1_000_000, physics="brax")
     agent = ddpg.make_ddpg(cfg)
     hypers = [ddpg_config.PRESETS[p].as_arrays() for p in presets for _ in range(seeds)]
     hyper = jax.tree.map(lambda *x: jnp.stack(x), *hypers)
@@ -361,10 +375,12 @@ def experts_seeds_args(args):
     p.add_argument("--preset", default="gpu-wide", choices=sorted(EXPERT_PRESETS))
     p.add_argument("--seeds", type=int, default=4)
     p.add_argument("--steps", type=int, default=1_000_000)
+    # the shipped experts (session 5) ran on 'brax', before 'fast' was the default
+    p.add_argument("--physics", default=DEFAULT_PHYSICS, choices=PHYSICS)
     a = p.parse_args(args)
     if a.seeds < 1 or a.steps < 1:
         p.error(f"--seeds and --steps must be >= 1, got {a.seeds}, {a.steps}")
-    return a.out, a.envs, a.seeds, a.steps, None, 10, a.preset
+    return a.out, a.envs, a.seeds, a.steps, None, 10, a.preset, a.physics
 
 
 if __name__ == "__main__":

@@ -105,18 +105,20 @@ def run_task(task, scale: Scale, root: Path, seeds=None, demos_dir=Path("data/de
     info_path = out / "methods.json"
     seeds = seeds or scale.seeds
     old = json.loads(info_path.read_text()) if info_path.exists() else {}
+    config, hyper, s2 = build(task, scale)
+    if config_override is not None:
+        config = config_override(config)
     if old.get("complete") and not force:
-        if old["seeds"] != seeds:
+        # a run from before runs recorded their physics ran on 'brax'
+        had = (old["seeds"], (old.get("config") or {}).get("physics", "brax"))
+        if had != (seeds, config.physics):
             raise SystemExit(
-                f"{out} holds a complete run of {old['seeds']} seeds per method, not {seeds}: "
-                "--force replaces it"
+                f"{out} holds a complete run of {had[0]} seeds per method on {had[1]!r} "
+                f"physics, not {seeds} on {config.physics!r}: --force replaces it"
             )
         print(f"{task}: complete in {out}, skipped (--force reruns it)")
         return out
     out.mkdir(parents=True, exist_ok=True)
-    config, hyper, s2 = build(task, scale)
-    if config_override is not None:
-        config = config_override(config)
     demo_path, demos = _demos(task, config, demos_dir)
     a = arms()
     info = {

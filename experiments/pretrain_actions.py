@@ -35,6 +35,10 @@ ARMS = {
 METRICS = ("return", "mean_abs_action", "saturated", "sq_dist_to_expert")
 
 
+# the physics of results/fig2-cpu's study, of which this is part (before 'fast' was the default)
+PHYSICS = "brax"
+
+
 def measure(task: str, sim_steps: int, arm: str, seed: int, run_dir: Path) -> dict:
     import jax
     import jax.numpy as jnp
@@ -51,11 +55,11 @@ def measure(task: str, sim_steps: int, arm: str, seed: int, run_dir: Path) -> di
         env=task,
         total_sim_steps=sim_steps,
         eval_every_steps=0,
+        physics=PHYSICS,
     )
     path = DEMOS / f"{task}.npz"
-    demos = demo_format.load(
-        path, env=make_env(task, backend=cfg.backend), segment_length=cfg.demo_segment_length
-    )
+    env = make_env(task, backend=cfg.backend, physics=cfg.physics)
+    demos = demo_format.load(path, env=env, segment_length=cfg.demo_segment_length)
     raw = np.load(path)
     hyper = ddpg_config.PRESETS["tuned"].replace(**ARMS[arm])
     cfg = with_method_flags(cfg, [ARMS[arm]])  # the BC arm needs the bc_terms flag
@@ -67,7 +71,7 @@ def measure(task: str, sim_steps: int, arm: str, seed: int, run_dir: Path) -> di
         run_dir=run_dir / f"{arm}-s{seed}",
     )
     actor_fn = ddpg.make_ddpg(cfg).actor_fn
-    env = make_env(task, backend=cfg.backend, num_envs=cfg.eval_envs)
+    env = make_env(task, backend=cfg.backend, num_envs=cfg.eval_envs, physics=cfg.physics)
     ep = demo_collect.collect(
         env, lambda o: actor_fn(state.actor, o), jax.random.PRNGKey(10_000 + seed), cfg.eval_envs
     )
@@ -132,6 +136,7 @@ def main(argv=None):
         "task": args.task,
         "git_revision": git_revision(),
         "sim_steps": args.sim_steps,
+        "physics": PHYSICS,
         "seeds": args.seeds,
         "command": sys.argv,
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),

@@ -219,10 +219,25 @@ def _check_same_run(
 
     diff = [k for k in keys if k in new and key(old, k) != key(new, k)]
     if diff:
+        detail = ""
+        if "config" in diff and isinstance(old.get("config"), dict):
+            o, n = key(old, "config"), key(new, "config")
+            fields = sorted(f for f in set(o) | set(n) if o.get(f, "(none)") != n.get(f, "(none)"))
+            detail = (
+                " (config: "
+                + ", ".join(
+                    f"{f} {o.get(f, '(none)')!r} there, {n.get(f, '(none)')!r} now" for f in fields
+                )
+                + ")"
+            )
+            if "physics" in fields and "physics" in o:
+                detail += f"; to resume it, pass --physics {o['physics']}"
+            elif "physics" in fields:
+                detail += "; it ran before runs recorded their physics (on 'brax')"
         raise UserError(
-            f"{path.parent} holds a checkpoint of a run with different {', '.join(diff)}; "
-            "resume it with the same settings, or start afresh (--no-resume or another "
-            "run folder)"
+            f"{path.parent} holds a checkpoint of a run with different {', '.join(diff)}"
+            f"{detail}; resume it with the same settings, or start afresh (--no-resume or "
+            "another run folder)"
         )
 
 

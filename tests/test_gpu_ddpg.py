@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from jaxpre.demos import format as demo_format
+from jaxpre.envs.physics import DEFAULT_PHYSICS
 from jaxpre.policies import load_policy
 
 from tiny import TOY_DDPG, load_experiment
@@ -22,12 +23,11 @@ def gd():
 
 
 def test_experts_seeds_arguments(gd):
-    out, envs, seeds, steps, snap, episodes, preset = gd.experts_seeds_args(
-        ["OUT", "walker2d", "--preset", "gpu", "--seeds", "8", "--steps", "1500000"]
-    )
-    assert (out, envs, seeds, steps, snap, episodes, preset) == (
-        "OUT", ["walker2d"], 8, 1_500_000, None, 10, "gpu",
+    argv = ["OUT", "walker2d", "--preset", "gpu", "--seeds", "8", "--steps", "1500000"]
+    assert gd.experts_seeds_args([*argv, "--physics", "brax"]) == (
+        "OUT", ["walker2d"], 8, 1_500_000, None, 10, "gpu", "brax",
     )  # fmt: skip
+    assert gd.experts_seeds_args(argv)[-1] == DEFAULT_PHYSICS
     assert gd.experts_seeds_args(["OUT", "hopper", "walker2d"])[1:4] == (
         ["hopper", "walker2d"], 4, 1_000_000,
     )  # fmt: skip
@@ -40,9 +40,11 @@ def test_experts_seeds_arguments(gd):
 
 def test_experts_seeds_keeps_the_best_snapshot_and_records_its_physics(gd, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # the job writes data/experts/ENV and data/demos/ENV.npz
-    cfg = dataclasses.replace(TOY_DDPG, physics="brax", eval_envs=2, episode_length=30)
+    cfg = dataclasses.replace(TOY_DDPG, eval_envs=2, episode_length=30)  # physics: the call's
     monkeypatch.setitem(gd.EXPERT_PRESETS, "tiny", cfg)
-    gd.experts_seeds(tmp_path / "out", ["toy"], 2, 300, snap_every=1, episodes=3, preset="tiny")
+    gd.experts_seeds(
+        tmp_path / "out", ["toy"], 2, 300, snap_every=1, episodes=3, preset="tiny", physics="brax"
+    )
     curves = json.loads((tmp_path / "out" / "toy" / "curves.json").read_text())
     rets = np.asarray(curves["eval_return"])  # [snapshot, seed]
     assert rets.shape == (len(curves["snapshot_sim_steps"]), 2) and rets.shape[0] >= 2

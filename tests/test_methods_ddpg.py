@@ -275,5 +275,11 @@ def test_methods_plot_and_tables_from_curves(tmp_path):
     # the complete task is skipped, but not when other seeds are asked for
     scale = exp.SCALES["cpu"]
     assert exp.run_task("halfcheetah", scale, tmp_path / "root", seeds=3) == task
-    with pytest.raises(SystemExit, match="complete run of 3 seeds per method, not 4"):
+    with pytest.raises(
+        SystemExit, match="complete run of 3 seeds per method on 'brax' physics, not 4"
+    ):
         exp.run_task("halfcheetah", scale, tmp_path / "root", seeds=4)
+    # nor when it ran on other physics than the scale's (no record: 'brax', as the CPU scale)
+    (task / "methods.json").write_text(json.dumps({**info, "config": {"physics": "fast"}}))
+    with pytest.raises(SystemExit, match="3 seeds per method on 'fast' physics, not 3 on 'brax'"):
+        exp.run_task("halfcheetah", scale, tmp_path / "root", seeds=3)

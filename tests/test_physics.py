@@ -417,3 +417,19 @@ def test_configs_refuse_an_unknown_physics_before_building_anything():
         ):
             cls(physics="turbo")
         assert cls(physics="fast").physics == "fast"
+
+
+def test_a_policy_of_another_backend_saves_under_its_own_physics(tmp_path):
+    """Saving reads the env's sizes with the run's physics: a non-MJX run ('brax' only)
+    saves its policy (it raised after training once 'fast' became the default)."""
+    import json
+    import types
+
+    from jaxpre.agents.ddpg_config import DDPGConfig
+    from jaxpre.drivers.ddpg import save_ddpg_policy
+
+    cfg = DDPGConfig(env="hopper", backend="generalized", physics="brax", hidden=(4, 4))
+    state = types.SimpleNamespace(actor={"w": np.zeros((2, 2), np.float32)})
+    save_ddpg_policy(tmp_path / "p", state, cfg, [{"sim_steps": 0}])
+    meta = json.loads((tmp_path / "p" / "policy.json").read_text())
+    assert meta["backend"] == "generalized" and meta["extra"]["physics"] == "brax"

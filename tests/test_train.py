@@ -90,8 +90,18 @@ def test_resume_refuses_a_run_with_other_settings_but_may_grow(tmp_path):
     kw = dict(state={"x": jnp.zeros(())}, chunk_fn=_chunk, run_dir=tmp_path, progress=False)
     run_training(num_chunks=3, manifest=m, **kw)
     other = {**m, "config": {"lr": 0.2, "total_sim_steps": 30}}
-    with pytest.raises(ValueError, match="different config"):
+    with pytest.raises(ValueError, match=r"different config \(config: lr 0.1 there, 0.2 now\)"):
         run_training(num_chunks=3, manifest=other, **kw)
+    # the physics named, and how to resume; a run from before runs recorded it: 'brax'
+    brax = {**m, "config": {**m["config"], "physics": "brax"}}
+    d2, d3 = tmp_path / "brax", tmp_path / "old"
+    run_training(num_chunks=1, manifest=brax, **{**kw, "run_dir": d2})
+    fast = {**m, "config": {**m["config"], "physics": "fast"}}
+    with pytest.raises(ValueError, match="physics 'brax' there, 'fast' now.*pass --physics brax"):
+        run_training(num_chunks=1, manifest=fast, **{**kw, "run_dir": d2})
+    run_training(num_chunks=1, manifest=m, **{**kw, "run_dir": d3})
+    with pytest.raises(ValueError, match=r"physics '\(none\)' there.*before runs recorded"):
+        run_training(num_chunks=1, manifest=brax, **{**kw, "run_dir": d3})
     with pytest.raises(ValueError, match="different seed"):
         run_training(num_chunks=3, manifest={**m, "seed": 1}, **kw)
     # a longer run with the same settings continues the checkpoint

@@ -31,7 +31,7 @@ class DemosExpert:
     env: str = "halfcheetah"
     """Brax task."""
     backend: str = "mjx"
-    """Brax backend."""
+    """Brax backend (all but mjx with --physics brax)."""
     physics: Literal["brax", "fast", "warp"] = DEFAULT_PHYSICS
     """Physics setting (see `jaxpre train ddpg --help`)."""
     preset: Literal["paper", "gpu", "quickstart"] = "gpu"

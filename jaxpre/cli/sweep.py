@@ -85,7 +85,7 @@ class _Sweep(_Task):
 @dataclass
 class _DDPGPresets(_Task):
     backend: str = "mjx"
-    """Brax backend, passed explicitly."""
+    """Brax backend, passed explicitly (all but mjx with --physics brax)."""
     preset: Literal["paper", "gpu", "quickstart"] = "paper"
     """Static preset (see `jaxpre train ddpg --help`)."""
     hyper_preset: Literal["tuned", "paper", "lillicrap"] = "tuned"
@@ -218,5 +218,6 @@ def sweep_acer_main(argv: Sequence[str] | None = None) -> SweepResult:
         SweepACER, args=list(sys.argv[1:] if argv is None else argv), prog="jaxpre sweep acer"
     )
     config, hyper, grid = sweep_acer_from_args(a)
-    make_env(config.env, backend=config.backend)  # an unknown task fails here, in one line
+    # an unknown task (or a physics the backend lacks) fails here, in one line
+    make_env(config.env, backend=config.backend, physics=config.physics)
     return _run(a, config, hyper, grid, f"runs/sweep-acer-{a.env}")

@@ -35,7 +35,8 @@ class TrainDDPG:
     env: str = "halfcheetah"
     """Brax task: halfcheetah, hopper or walker2d."""
     backend: str = "mjx"
-    """Brax backend, passed explicitly: mjx, generalized, positional or spring."""
+    """Brax backend, passed explicitly: mjx, generalized, positional or spring (all but mjx
+    with --physics brax)."""
     physics: Literal["brax", "fast", "warp"] = DEFAULT_PHYSICS
     """Physics setting: 'brax' (Brax's MJX models as they are), 'fast' (per-task solver
     options, checked against MuJoCo C), 'warp' (MuJoCo Warp; CUDA GPU and jaxpre[warp])."""
@@ -271,7 +272,8 @@ def cacer_from_args(a: TrainACERArgs) -> tuple[CACERConfig, CACERHyper]:
 
 def train_cacer_main(a: TrainACERArgs):
     config, hyper = cacer_from_args(a)
-    make_env(config.env, backend=config.backend)  # an unknown task fails here, in one line
+    # an unknown task (or a physics the backend lacks) fails here, in one line
+    make_env(config.env, backend=config.backend, physics=config.physics)
     d = None
     if a.demos:
         env = make_env(config.env, backend=config.backend, physics=config.physics)

@@ -175,7 +175,7 @@ def save_ddpg_policy(
     (filled by ``train_ddpg(evals=...)``) gives the final evaluation return. ``algo`` and
     ``action_bounds``: as ``save_policy`` (continuous ACER's runs go through this driver too,
     ``jaxpre.drivers.cacer.save_cacer_policy``)."""
-    env = make_env(config.env, backend=config.backend)
+    env = make_env(config.env, backend=config.backend, physics=config.physics)  # sizes only
     last = last_eval_return(rows, evals)
     actor, kept = state.actor, {"kept": "last"}
     if best and "actor" in best:

@@ -220,7 +220,7 @@ def _check_same_run(
     diff = [k for k in keys if k in new and key(old, k) != key(new, k)]
     if diff:
         detail = ""
-        if "config" in diff and isinstance(old.get("config"), dict):
+        if "config" in diff and all(isinstance(m.get("config"), dict) for m in (old, new)):
             o, n = key(old, "config"), key(new, "config")
             fields = sorted(f for f in set(o) | set(n) if o.get(f, "(none)") != n.get(f, "(none)"))
             detail = (

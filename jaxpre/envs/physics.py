@@ -29,8 +29,8 @@ PHYSICS = ("brax", "fast", "warp")
 # everywhere. On an H200 'fast' stepped the three tasks 3.6-4.9x faster than 'brax' at 128
 # envs (results/bench/physics-NVIDIA-H200.json), on the 2-core CPU 2.4-5.6x; 'warp' needs a
 # CUDA GPU, so it cannot be a default. Runs from before the switch (and results committed
-# from them) used 'brax': their manifests say so, and the experiment scales that made them
-# name it.
+# from them) used 'brax' (a manifest without 'physics' is from before the setting: 'brax'),
+# and the experiment scripts that made them name it (README, "Physics settings").
 DEFAULT_PHYSICS = "fast"
 
 

@@ -26,13 +26,11 @@ from pathlib import Path
 import jax
 
 from jaxpre.agents import ddpg, ddpg_config
-from jaxpre.cli.demos import policy_physics
-from jaxpre.demos import collect as demo_collect
+from jaxpre.cli.demos import demos_collect_main
 from jaxpre.demos import format as demo_format
 from jaxpre.drivers import ddpg as ddpg_driver
 from jaxpre.envs.brax import make_env
 from jaxpre.envs.physics import DEFAULT_PHYSICS, PHYSICS
-from jaxpre.policies import load_policy
 
 # these jobs evaluate on their own (separately, or all snapshots at the end): no folded
 # evaluation, whose slots would add ~1,000 envs to every physics step at 1024 envs
@@ -217,7 +215,7 @@ def fig2_deferred(out, env, seeds=8, steps=1_000_000, pretrain=30_000, eval_bloc
     )
     d = demo_format.load(
         f"data/demos/{env}.npz",
-        env=make_env(env, backend=cfg.backend),
+        env=make_env(env, backend=cfg.backend, physics=cfg.physics),
         segment_length=cfg.demo_segment_length,
     )
     points = [{"pretrain_updates": 0.0}, {"pretrain_updates": float(pretrain)}]
@@ -286,33 +284,15 @@ def fig2_deferred(out, env, seeds=8, steps=1_000_000, pretrain=30_000, eval_bloc
 
 
 def collect(env_name, episodes=10, episode_length=1000):
-    """Demonstrations of data/experts/ENV, in the physics it was trained in (as `jaxpre demos
-    collect`: 'brax' for a policy saved before policies recorded it)."""
-    actor_fn, params, meta = load_policy(f"data/experts/{env_name}")
-    physics = policy_physics(meta)
-    env = make_env(
-        env_name,
-        backend=meta["backend"],
-        num_envs=episodes,
-        episode_length=episode_length,
-        physics=physics,
-    )
+    """Demonstrations of data/experts/ENV into data/demos/ENV.npz: `jaxpre demos collect`
+    (in the physics the expert was trained in; 'brax' for one saved before policies recorded
+    it), with seed 1."""
     t = time.time()
-    d = demo_collect.collect(
-        env,
-        lambda o: actor_fn(params, o),
-        jax.random.PRNGKey(1),
-        episodes,
-        policy_source=f"data/experts/{env_name}",
-        extra={"policy": meta, "physics": physics},
-    )
-    out = f"data/demos/{env_name}.npz"
-    d.save(out)
-    r = d.returns
-    print(
-        f"DEMOS {env_name}: {d.num_episodes} episodes, {d.num_steps} steps, return "
-        f"{r.mean():.1f} +- {r.std():.1f}, {time.time() - t:.0f} s -> {out}"
-    )
+    demos_collect_main(
+        ["--policy", f"data/experts/{env_name}", "--episodes", str(episodes),
+         "--episode-length", str(episode_length), "--seed", "1"]
+    )  # fmt: skip
+    print(f"DEMOS {env_name}: {time.time() - t:.0f} s", flush=True)
 
 
 def baseline1m(presets, seeds=1, eval_every=20):
@@ -366,7 +346,8 @@ def _dump(rows, presets, seeds, cfg):
 
 
 def experts_seeds_args(args):
-    """``OUT ENV [ENV ...] [--preset P] [--seeds N] [--steps N]`` -> experts_seeds' arguments."""
+    """``OUT ENV [ENV ...] [--preset P] [--seeds N] [--steps N] [--physics P]`` ->
+    experts_seeds' keyword arguments."""
     import argparse
 
     p = argparse.ArgumentParser(prog="gpu_ddpg.py experts-seeds")
@@ -380,7 +361,8 @@ def experts_seeds_args(args):
     a = p.parse_args(args)
     if a.seeds < 1 or a.steps < 1:
         p.error(f"--seeds and --steps must be >= 1, got {a.seeds}, {a.steps}")
-    return a.out, a.envs, a.seeds, a.steps, None, 10, a.preset, a.physics
+    return {"out": a.out, "envs": a.envs, "seeds": a.seeds, "steps": a.steps,
+            "preset": a.preset, "physics": a.physics}  # fmt: skip
 
 
 if __name__ == "__main__":
@@ -391,7 +373,7 @@ if __name__ == "__main__":
     elif job == "demos":
         collect(args[0], *(int(a) for a in args[1:]))
     elif job == "experts-seeds":  # OUT first: e.g. $JOB_OUT of gpu_job.sh
-        experts_seeds(*experts_seeds_args(args))
+        experts_seeds(**experts_seeds_args(args))
     elif job == "fig2-deferred":
         fig2_deferred(args[0], args[1], *(int(a) for a in args[2:]))
     elif job == "baseline1m":

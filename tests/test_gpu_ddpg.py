@@ -24,12 +24,14 @@ def gd():
 
 def test_experts_seeds_arguments(gd):
     argv = ["OUT", "walker2d", "--preset", "gpu", "--seeds", "8", "--steps", "1500000"]
-    assert gd.experts_seeds_args([*argv, "--physics", "brax"]) == (
-        "OUT", ["walker2d"], 8, 1_500_000, None, 10, "gpu", "brax",
-    )  # fmt: skip
-    assert gd.experts_seeds_args(argv)[-1] == DEFAULT_PHYSICS
-    assert gd.experts_seeds_args(["OUT", "hopper", "walker2d"])[1:4] == (
-        ["hopper", "walker2d"], 4, 1_000_000,
+    assert gd.experts_seeds_args([*argv, "--physics", "brax"]) == {
+        "out": "OUT", "envs": ["walker2d"], "seeds": 8, "steps": 1_500_000, "preset": "gpu",
+        "physics": "brax",
+    }  # fmt: skip
+    assert gd.experts_seeds_args(argv)["physics"] == DEFAULT_PHYSICS
+    default = gd.experts_seeds_args(["OUT", "hopper", "walker2d"])
+    assert (default["envs"], default["seeds"], default["steps"], default["preset"]) == (
+        ["hopper", "walker2d"], 4, 1_000_000, "gpu-wide",
     )  # fmt: skip
     assert gd.EXPERT_PRESETS["gpu"].eval_every_steps == 0  # evaluated at the end, not folded
     assert gd.EXPERT_PRESETS["gpu"].num_envs == 128 and gd.EXPERT_PRESETS["gpu-wide"] is gd.WIDE

@@ -61,6 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxpre import report
+from jaxpre.envs.physics import recorded_physics
 
 TASKS = ("halfcheetah", "hopper", "walker2d")
 PRETRAIN_UPDATES = 30_000
@@ -260,7 +261,7 @@ def run_task(
             old["seeds"],
             old["total_sim_steps"],
             old["config"]["demo_batch_size"],
-            old["config"].get("physics", "brax"),  # runs from before the setting: brax's
+            recorded_physics(old["config"]),
         )
         if asked != have:
             raise SystemExit(
@@ -516,7 +517,7 @@ def _settings_line(info: dict, data: dict) -> str:
         f"{info.get('eval_episodes', '?')} deterministic episodes every "
         f"{info.get('eval_interval_sim_steps', 0):,}; demonstrations' mean return "
         f"{info.get('demo_return', nan):,.1f}; {cfg.get('backend', '?')} backend, "
-        f"{cfg.get('physics', 'brax')} physics; "  # a run from before it was recorded: brax
+        f"{recorded_physics(cfg)} physics; "
         f"device: {info.get('card', '?')}" + f"{wall}.{done}"
     )
 

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxpre import report
+from jaxpre.envs.physics import recorded_physics
 
 _HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(_HERE.parent))
@@ -109,8 +110,7 @@ def run_task(task, scale: Scale, root: Path, seeds=None, demos_dir=Path("data/de
     if config_override is not None:
         config = config_override(config)
     if old.get("complete") and not force:
-        # a run from before runs recorded their physics ran on 'brax'
-        had = (old["seeds"], (old.get("config") or {}).get("physics", "brax"))
+        had = (old["seeds"], recorded_physics(old.get("config") or {}))
         if had != (seeds, config.physics):
             raise SystemExit(
                 f"{out} holds a complete run of {had[0]} seeds per method on {had[1]!r} "

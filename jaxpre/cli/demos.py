@@ -17,7 +17,7 @@ from jaxpre.drivers.acer import load_acer_policy, make_policy_fn
 from jaxpre.drivers.ddpg import last_eval_return, save_ddpg_policy, train_ddpg
 from jaxpre.envs import atari
 from jaxpre.envs.brax import make_env
-from jaxpre.envs.physics import DEFAULT_PHYSICS
+from jaxpre.envs.physics import DEFAULT_PHYSICS, recorded_physics
 from jaxpre.errors import NON_NEGATIVE, SIZE, ConfigError, UserError
 from jaxpre.policies import load_policy
 
@@ -120,7 +120,7 @@ class DemosCollect:
 def policy_physics(meta):
     """The physics setting a saved policy was trained in: its record, or 'brax' for one
     saved before policies recorded it (brax's own model files were then the only setting)."""
-    return (meta.get("extra") or {}).get("physics", "brax")
+    return recorded_physics(meta.get("extra") or {})
 
 
 def demos_collect_main(argv):

@@ -34,6 +34,12 @@ PHYSICS = ("brax", "fast", "warp")
 DEFAULT_PHYSICS = "fast"
 
 
+def recorded_physics(record: dict) -> str:
+    """The physics setting a stored config (or a policy's metadata) names; 'brax' for one
+    written before runs recorded it, when Brax's own models were the only setting."""
+    return record.get("physics", "brax")
+
+
 @dataclasses.dataclass(frozen=True)
 class SolverOptions:
     """MuJoCo solver options to set on a model; ``None`` keeps the model's own value."""

@@ -1,57 +1,56 @@
 #!/usr/bin/env bash
-# One GPU call (about 9.5 minutes) for the ACER half and the MuJoCo experts:
-#   1. `make bench-acer`'s measurement on a quiet machine (16 and 32 envs);
-#   2. in the background: an ACER baseline on Breakout (16 envs, the paper's settings) for the
-#      minutes left (--max-minutes), its saved policy and a few demonstration episodes from
-#      it (`make demos-atari`'s two steps);
-#   3. meanwhile, only for the tasks named in $EXPERTS (e.g. EXPERTS="hopper walker2d"): DDPG
-#      experts and demonstrations (`make demos`'s two steps; GPU-bound, while ACER is
-#      emulator-bound). Without $EXPERTS the ACER run has the machine to itself.
-# Results: $OUT/acer-bench.json, $OUT/breakout-demos.npz and $OUT/pack.tgz (the rest).
-# Usage: OUT=/some/dir bash experiments/gpu_acer_experts.sh [TOTAL_SECONDS]
+# ACER experts for several Atari games at once on one GPU machine (one process per game,
+# the GPU's memory split between them), each followed by its demonstration episodes:
+# `make demos-atari GAME=...` for all games side by side, bounded in time.
+#
+#   bash experiments/gpu_acer_experts.sh train OUT POLICIES MINUTES GAME...
+#   bash experiments/gpu_acer_experts.sh pack POLICIES DEST
+#
+# train: per game, `jaxpre train acer --game GAME --pretrain-updates 0` (ACER_PRESET,
+# default 'paper') for at most MINUTES (or the preset's frames, whichever first) into
+# OUT/GAME (log.csv, manifest.json; its checkpoint holds the whole replay), the policy
+# into POLICIES/GAME (kept apart: a policy is ~7 MB, so OUT stays small enough to come
+# back from the GPU machine as one archive), then DEMO_EPISODES (10) episodes into
+# OUT/GAME/GAME.npz. Waits for every game. Run it under experiments/gpu_job.sh, which
+# outlives one call and packs OUT as it goes.
+# pack: one archive per policy, DEST/policy-GAME.tgz (each under a call's 16 MiB a file).
 set -u
 export PYTHONUNBUFFERED=1
-OUT=${OUT:-/tmp/jaxpre-out}
-mkdir -p "$OUT"
-budget=${1:-560}
-start=$(date +%s)
-left() { echo $(( budget - ($(date +%s) - start) )); }
-filt() { grep -v -i -E "warn|settotalmass|A.L.E:|Powered by Stella"; }
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
-
-echo "=== bench-acer"
-timeout 170 python3 experiments/bench_acer.py --num-envs 16,32 --iterations 10 \
-  --modes fused,xla-act --out "$OUT/acer-bench.json" 2>&1 | filt
-
-echo "=== ACER breakout baseline (background)"
-A=/tmp/acer-out  # small ACER files, packed at the end
-mkdir -p "$A"
-train_s=$(( $(left) - 75 ))
-minutes=$(python3 -c "print(round(($train_s - 45) / 60, 2))")
-echo "ACER training for about $minutes minutes (killed at $train_s s)"
-(
-  [[ -n "${EXPERTS:-}" ]] && export XLA_PYTHON_CLIENT_MEM_FRACTION=0.25
-  timeout "$train_s" python3 -m jaxpre.cli train acer --game breakout --pretrain-updates 0 \
-    --max-minutes "$minutes" --run-dir /tmp/acer-breakout --save-policy "$A/breakout-expert" \
-    --iterations-per-chunk 50 --checkpoint-every 1000 --no-resume
-  timeout 60 python3 -m jaxpre.cli demos atari --policy "$A/breakout-expert" --episodes 4 \
-    --num-envs 4 --out "$OUT/breakout-demos.npz"
-  cp /tmp/acer-breakout/log.csv "$A/acer-breakout-log.csv"
-  cp /tmp/acer-breakout/manifest.json "$A/acer-breakout-manifest.json"
-) > "$A/acer-train.log" 2>&1 &
-acer_pid=$!
-
-echo "=== DDPG experts and demos: ${EXPERTS:-none}"
-export XLA_PYTHON_CLIENT_MEM_FRACTION=0.6
-for env in ${EXPERTS:-}; do
-  (( $(left) < 60 )) && { echo "SKIP $env: no time left"; continue; }
-  timeout $(( $(left) - 40 )) python3 experiments/gpu_ddpg.py experts "$env" --no-eval 2>&1 | filt
-  (( $(left) < 30 )) && { echo "SKIP $env demos: no time left"; continue; }
-  timeout $(( $(left) - 20 )) python3 experiments/gpu_ddpg.py demos "$env" 10 300 2>&1 | filt
-done
-
-wait "$acer_pid"
-tr '\r' '\n' < "$A/acer-train.log" | filt | grep -v "^$" | tail -25
-tar czf "$OUT/pack.tgz" data/experts data/demos results/experts -C /tmp acer-out 2>/dev/null
-ls -la "$OUT"
-echo "=== done in $(( $(date +%s) - start ))s"
+PY=${PY:-python3}
+case "${1:-}" in
+  train)
+    out=${2:?OUT}; pol=${3:?POLICIES}; minutes=${4:?MINUTES}; shift 4
+    (( $# >= 1 )) || { echo "gpu_acer_experts: name at least one game" >&2; exit 2; }
+    n=$#
+    mkdir -p "$out" "$pol"
+    export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-$(
+      awk -v n="$n" 'BEGIN { printf "%.3f", 0.9 / n }')}
+    for g in "$@"; do
+      (
+        $PY -m jaxpre.cli train acer --game "$g" --preset "${ACER_PRESET:-paper}" \
+          --pretrain-updates 0 --max-minutes "$minutes" --run-dir "$out/$g" \
+          --save-policy "$pol/$g" --checkpoint-every 1000 ${TRAIN_ARGS:-} \
+          > "$out/$g.train.log" 2>&1
+        echo "$g: train exit status $?"
+        timeout "${DEMO_TIMEOUT:-240}" $PY -m jaxpre.cli demos atari --policy "$pol/$g" \
+          --episodes "${DEMO_EPISODES:-10}" --num-envs "${DEMO_ENVS:-10}" \
+          --out "$out/$g/$g.npz" > "$out/$g.demos.log" 2>&1
+        echo "$g: demos exit status $?"
+      ) &
+    done
+    wait
+    ;;
+  pack)
+    pol=${2:?POLICIES}; dest=${3:?DEST}
+    mkdir -p "$dest"
+    for d in "$pol"/*/; do
+      g=$(basename "$d")
+      tar czf "$dest/policy-$g.tgz" -C "$pol" "$g"
+    done
+    ls -la "$dest"
+    ;;
+  *)
+    echo "usage: $0 train OUT POLICIES MINUTES GAME... | pack POLICIES DEST" >&2
+    exit 2
+    ;;
+esac

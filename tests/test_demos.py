@@ -7,6 +7,7 @@ import dataclasses
 import json
 import os
 import sys
+import zipfile
 from typing import NamedTuple
 
 import jax
@@ -117,7 +118,10 @@ def test_uint8_frames_stay_uint8(tmp_path):
         frame_stack=4,
         num_actions=4,
     )
-    e = D.load(d.save(tmp_path / "atari.npz", compress=True))
+    path = d.save(tmp_path / "atari.npz", compress=True)
+    with zipfile.ZipFile(path) as zf:  # each member LZMA-compressed
+        assert {i.compress_type for i in zf.infolist()} == {zipfile.ZIP_LZMA}
+    e = D.load(path)
     assert e.obs.dtype == np.uint8 and e.obs.shape == (8, 84, 84)
     np.testing.assert_array_equal(e.obs, np.concatenate(frames))
     assert e.metadata["frame_stack"] == 4 and e.obs_shape == (4, 84, 84)

@@ -20,8 +20,8 @@ chunk; resumable the same way).
 
 Scales (``SCALES``), both the 'paper' ACER preset (16 envs, 20-step rollouts, replay ratio
 4, 5,000 frames of replay per env, entropy 0.001, lambda_Q = lambda_pi = 1; README
-"Presets"): ``gpu`` 5M frames per run and 3 seeds; ``cpu`` Breakout only (the one game with
-shipped demonstrations), 300k frames, 5 seeds. The paper gives no ACER pretraining length;
+"Presets"): ``gpu`` 5M frames per run and 3 seeds; ``cpu`` Breakout only (the game its
+CPU policy played), 300k frames, 5 seeds. The paper gives no ACER pretraining length;
 both scales pretrain for the first 36% of the run, the share of the authors' released run
 (4M of 11M agent steps, ``jaxpre.agents.acer.AUTHORS``): 7,000 updates (about 1.8M frames)
 at ``gpu``, 420 (about 108k frames) at ``cpu``, at 5 updates per 1,280-frame iteration.
@@ -30,7 +30,9 @@ AUTHORS``) for the same share of the run (:func:`pretrain_updates_for`: 5,030 up
 frames, as their replay waits for 10,000 steps per env) into ``ROOT-authors``; a results
 folder holds one preset's runs (a call for another refuses it without ``--force``).
 The baseline runs without demonstrations. Demonstrations: ``data/demos/<game>.npz``
-(``make demos-atari GAME=...``).
+(``make demos-atari GAME=...``; the five from 10M-frame GPU experts, session 26), the
+``cpu`` scale's ``data/demos/cpu/breakout.npz`` (the CPU policy it ran with); a results
+folder holds runs pretrained on one file (a call with another refuses it without ``--force``).
 
 A run's curve is its ``log.csv``: per chunk, the mean raw (unclipped) return of the
 training episodes that ended in it (a chunk in which none ended carries the run's last
@@ -76,6 +78,7 @@ class Scale:
     checkpoint_every: int  # chunks between checkpoints
     root: str
     note: str
+    demos_dir: str = "data/demos"  # <game>.npz files; the default of --demos-dir
 
 
 SCALES = {
@@ -83,7 +86,10 @@ SCALES = {
     # and a last one of 6, to frame 4,999,680
     "gpu": Scale("paper", 5_000_000, 7_000, 3, GAMES, 50, 5, "results/fig3", "GPU"),
     # 24 chunks of up to 10 iterations (12,800 frames) per run
-    "cpu": Scale("paper", 300_000, 420, 5, ("breakout",), 10, 5, "results/fig3-cpu", "CPU"),
+    # its demonstrations: 4 episodes from the CPU-trained Breakout policy it was run with
+    "cpu": Scale(
+        "paper", 300_000, 420, 5, ("breakout",), 10, 5, "results/fig3-cpu", "CPU", "data/demos/cpu"
+    ),
 }
 
 PRETRAIN_SHARE = 0.36  # of a run's iterations: the authors' 4M of 11M agent steps
@@ -238,7 +244,7 @@ def run(
     games=None,
     seeds: int | None = None,
     total_frames: int | None = None,
-    demos_dir: Path = Path("data/demos"),
+    demos_dir: Path | None = None,
     max_minutes: float | None = None,
     force: bool = False,
     keep_checkpoints: bool = False,
@@ -263,17 +269,29 @@ def run(
     seeds = scale.seeds if seeds is None else seeds
     if seeds < 1 or jobs < 1:
         raise SystemExit(f"fig3: --seeds and --jobs must be >= 1, got {seeds} and {jobs}")
+    demos_dir = Path(scale.demos_dir) if demos_dir is None else Path(demos_dir)
     deadline = None if max_minutes is None else time.time() + 60.0 * max_minutes
     for game in games:  # every missing demonstration file fails before any run starts
         cfg, _ = build(game, scale, "pretrained", total_frames)
-        load_game_demos(game, demos_dir, cfg)
+        demo_path, demos = load_game_demos(game, demos_dir, cfg)
         info_path = root / game / "fig3.json"
-        ran = json.loads(info_path.read_text()).get("scale", {}) if info_path.exists() else {}
+        info = json.loads(info_path.read_text()) if info_path.exists() else {}
+        ran = info.get("scale", {})
         if not force and ran.get("preset", scale.preset) != scale.preset:
             raise SystemExit(
                 f"fig3: {root / game} holds runs of the {ran['preset']!r} preset, this call "
                 f"asks for {scale.preset!r}: use another --root, or --force to start over"
             )
+        if not force and "demo_return" in info:
+            now = (int(len(demos.returns)), float(np.mean(demos.returns)))
+            was = (int(info.get("demos", {}).get("episodes", -1)), float(info["demo_return"]))
+            if now[0] != was[0] or not np.isclose(now[1], was[1], rtol=1e-6):
+                raise SystemExit(
+                    f"fig3: {root / game} holds runs pretrained on other demonstrations "
+                    f"({was[0]} episodes, return {was[1]:.1f}) than {demo_path} ({now[0]} "
+                    f"episodes, return {now[1]:.1f}): use another --root or --demos-dir, or "
+                    f"--force to start over"
+                )
     order = [(game, arm, seed) for seed in range(seeds) for game in games for arm in ARM_NAMES]
     if force:
         for game, arm, seed in order:
@@ -609,7 +627,10 @@ def main(argv=None) -> None:
     )  # fmt: skip
     r.add_argument("--root", type=Path, help="results folder (default: the scale's)")
     r.add_argument("--work", type=Path, help="checkpoints (default: runs/fig3-SCALE)")
-    r.add_argument("--demos-dir", type=Path, default=Path("data/demos"))
+    r.add_argument(
+        "--demos-dir", type=Path,
+        help="folder of <game>.npz (default: the scale's: data/demos, cpu data/demos/cpu)",
+    )  # fmt: skip
     r.add_argument("--max-minutes", type=float, help="stop after the chunk crossing this")
     r.add_argument("--force", action="store_true", help="rerun finished runs from the start")
     r.add_argument("--keep-checkpoints", action="store_true")

@@ -134,6 +134,26 @@ def test_another_preset_gets_the_same_share_of_pretraining_and_its_own_folder(fi
         fig3.run(a, tmp_path / "r", tmp_path / "w", games=("breakout",))
 
 
+def test_a_folder_refuses_runs_on_other_demonstrations(fig3, tmp_path):
+    root = tmp_path / "r"
+    (root / "breakout").mkdir(parents=True)
+    info = {"scale": {"preset": "paper"}, "demos": {"episodes": 4}, "demo_return": 99.0}
+    (root / "breakout" / "fig3.json").write_text(json.dumps(info))
+    # the cpu scale's own file (its default --demos-dir): 4 episodes, return 25.5
+    with pytest.raises(
+        SystemExit,
+        match=r"other demonstrations \(4 episodes, return 99.0\) "
+        r"than data/demos/cpu/breakout.npz \(4 episodes, return 25.5\)",
+    ):
+        fig3.run(fig3.SCALES["cpu"], root, tmp_path / "w")
+    info["demo_return"] = 25.5  # the same file: no refusal (every run marked finished)
+    (root / "breakout" / "fig3.json").write_text(json.dumps(info))
+    for arm in fig3.ARM_NAMES:
+        (root / "breakout" / f"{arm}-s0").mkdir()
+        (root / "breakout" / f"{arm}-s0" / "done.json").write_text("{}")
+    assert len(fig3.run(fig3.SCALES["cpu"], root, tmp_path / "w", seeds=1)) == 2
+
+
 TINY = {**TINY_ACER, "demo_len": 4, "demo_batch": 2}  # test_acer's tiny ACER
 
 

@@ -36,7 +36,6 @@ cores and gone through pinned to one (``taskset -c 0 python ...``; results/READM
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import json
 import math
@@ -47,7 +46,7 @@ import numpy as np
 
 from jaxpre import report, stats
 from jaxpre.agents.cacer_config import CONFIG_PRESETS, QUICKSTART_HYPER, CACERConfig, CACERHyper
-from jaxpre.plotting import sweep_arms
+from jaxpre.plotting import read_table, sweep_arms, table
 
 ARMS = ("baseline", "pretrained")
 PRETRAIN_SHARE = 0.36  # of the run's updates (fig3.py: 4M of the authors' 11M agent steps)
@@ -191,7 +190,7 @@ def load_arms(task_dir: Path, column: str = "eval_return") -> dict | None:
     the steps where every run of every arm has a value; None before it has any.
     ``eval_return``: the folded evaluations (the policy's mean); ``train_return``: the
     training episodes (the policy's samples), per chunk."""
-    if not (task_dir / "cacer.json").exists() or not (task_dir / "curves.csv").exists():
+    if not (task_dir / "cacer.json").exists() or table(task_dir, "curves.csv") is None:
         return None
     arms = json.loads((task_dir / "cacer.json").read_text())["arms"]
     steps, curves = sweep_arms(task_dir, arms, column)
@@ -205,10 +204,9 @@ def pretrain_ends(task_dir: Path, point: int) -> list[float]:
     ``pretraining`` flag (its mean over the chunk's updates) is below 1, as
     ``jaxpre.plotting.pretrain_end`` reads a run's log."""
     ends: dict[str, float] = {}
-    with open(task_dir / "curves.csv", newline="") as f:
-        for r in csv.DictReader(f):
-            if int(r["point"]) == point and r["seed"] not in ends and float(r["pretraining"]) < 1:
-                ends[r["seed"]] = float(r["sim_steps"])
+    for r in read_table(table(task_dir, "curves.csv")):
+        if int(r["point"]) == point and r["seed"] not in ends and float(r["pretraining"]) < 1:
+            ends[r["seed"]] = float(r["sim_steps"])
     return list(ends.values())
 
 

@@ -455,14 +455,14 @@ def load_task(task_dir: Path) -> dict | None:
     """``{"info", "steps", "arms": {name: returns [S, E]}}`` of a task folder, or None if it
     holds no evaluated curves yet. Without ``fig2.json`` (a plain sweep folder) point 0 is
     taken as the baseline and point 1 as the pretrained arm."""
-    if not (task_dir / "evals.csv").exists() and not (task_dir / "curves.csv").exists():
+    from jaxpre.plotting import diverged_runs, sweep_arms, table
+
+    if table(task_dir, "evals.csv") is None and table(task_dir, "curves.csv") is None:
         return None
     info = {}
     if (task_dir / "fig2.json").exists():
         info = json.loads((task_dir / "fig2.json").read_text())
     arms = info.get("arms") or [{**a, "point": i} for i, a in enumerate(ARMS)]
-    from jaxpre.plotting import diverged_runs, sweep_arms
-
     # the steps where every run of every arm was evaluated, diverged runs left out
     steps, curves = sweep_arms(task_dir, arms)
     if not curves:
@@ -536,7 +536,7 @@ def tables_markdown(root: Path, tasks=TASKS) -> str:
     """The generated block of docs/RESULTS.md for one root: per task the arms' final return
     and AUC, the efficiency factor, the difference of final returns and the verdict."""
     lines = [
-        f"Figure: [`{root}/fig2.png`](../{root}/fig2.png); curves: `{root}/<task>/curves.csv`.",
+        f"Figure: [`{root}/fig2.png`](../{root}/fig2.png); curves: `{root}/<task>/evals.csv`, `curves.csv` (gzipped in `results/`).",
         "",
     ]
     summary = []
@@ -745,7 +745,9 @@ def plot_root(root: Path, tasks=TASKS) -> list[Path]:
 
     written = []
     dirs = [root / t for t in tasks] + ablation_dirs(root)
-    if not any((d / f).exists() for d in dirs for f in ("evals.csv", "curves.csv")):
+    from jaxpre.plotting import table
+
+    if not any(table(d, f) for d in dirs for f in ("evals.csv", "curves.csv")):
         print(f"{root}: no runs yet, skipped")  # no figure of empty panels
         return written
     fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 4), squeeze=False)

@@ -9,6 +9,7 @@ before it had their returns in ``log.csv``'s ``eval_return`` column, which is re
 from __future__ import annotations
 
 import csv
+import gzip
 import json
 import re
 from pathlib import Path
@@ -16,6 +17,22 @@ from pathlib import Path
 import numpy as np
 
 from jaxpre.errors import UserError
+
+
+def table(d, name: str) -> Path | None:
+    """``d/name``, or its gzipped copy ``d/name.gz`` (how ``results/`` keeps the large
+    ``curves.csv`` tables), or None when neither exists."""
+    for path in (Path(d) / name, Path(d) / f"{name}.gz"):
+        if path.exists():
+            return path
+    return None
+
+
+def read_table(path) -> list[dict]:
+    """The rows of a CSV file, gzipped (``.gz``) or not."""
+    path = Path(path)
+    with gzip.open(path, "rt", newline="") if path.suffix == ".gz" else open(path, newline="") as f:
+        return list(csv.DictReader(f))
 
 
 def read_log(run_dir) -> list[dict]:
@@ -58,15 +75,15 @@ def sweep_curves(
     column. Another ``column`` (``train_return``, a loss): ``curves.csv``, one value per
     chunk at the chunk's last simulation step."""
     d = Path(sweep_dir)
-    path = d / "evals.csv"
-    if column != "eval_return" or not path.exists():
-        path = d / "curves.csv"
-    with open(path, newline="") as f:
-        table = list(csv.DictReader(f))
-    kinds = {r.get("kind") for r in table}
+    path = table(d, "evals.csv") if column == "eval_return" else None
+    path = path or table(d, "curves.csv")
+    if path is None:
+        raise UserError(f"{d} has neither evals.csv nor curves.csv (nor their .gz)")
+    rows_in = read_table(path)
+    kinds = {r.get("kind") for r in rows_in}
     kind = "folded" if "folded" in kinds else "separate" if "separate" in kinds else None
     rows = []
-    for r in table:
+    for r in rows_in:
         v = r.get(column, "")
         if r.get("kind") != kind or v in ("", "nan") or not np.isfinite(float(v)):
             continue

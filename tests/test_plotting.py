@@ -157,3 +157,36 @@ def test_sweep_arms_leave_out_the_runs_a_sweep_froze_when_they_diverged(tmp_path
     np.testing.assert_array_equal(curves["pre"][:, -1], [150.0, 152.0])  # seeds 0 and 2
     cut, kept = plotting.sweep_arms(tmp_path, arms, drop_diverged=False)
     assert cut.tolist() == [0, 10, 20] and kept["pre"].shape == (3, 3)
+
+
+def test_sweep_curves_read_a_gzipped_curves_csv_as_the_plain_one(tmp_path):
+    """results/ keeps curves.csv gzipped: the same curves from curves.csv.gz, evals.csv
+    still first for the return, and a folder with neither table is a clear error."""
+    import gzip
+    import shutil
+
+    rows = [dict(point=p, seed=s, chunk=c, sim_steps=10 * (c + 1), eval_return=p + s + c,
+                 train_return=-(p + s + c), pretraining=float(c == 0))
+            for p in (0, 1) for s in (0, 1) for c in range(3)]  # fmt: skip
+    plain, zipped = tmp_path / "plain", tmp_path / "zipped"
+    plain.mkdir()
+    with open(plain / "curves.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    zipped.mkdir()
+    with open(plain / "curves.csv", "rb") as a, gzip.open(zipped / "curves.csv.gz", "wb") as b:
+        shutil.copyfileobj(a, b)
+    assert plotting.table(zipped, "curves.csv") == zipped / "curves.csv.gz"
+    assert plotting.table(zipped, "evals.csv") is None
+    for column in ("eval_return", "train_return"):
+        s0, c0, k0 = plotting.sweep_curves(plain, column)
+        s1, c1, k1 = plotting.sweep_curves(zipped, column)
+        np.testing.assert_array_equal(s0, s1)
+        assert k0 == k1 and sorted(c0) == sorted(c1) == [0, 1]
+        for p in c0:
+            np.testing.assert_array_equal(c0[p], c1[p])
+    np.testing.assert_array_equal(plotting.sweep_curves(zipped, "train_return")[1][1][1],
+                                  [-2.0, -3.0, -4.0])  # fmt: skip
+    with pytest.raises(UserError, match="neither evals.csv nor curves.csv"):
+        plotting.sweep_curves(tmp_path)

@@ -536,7 +536,8 @@ def tables_markdown(root: Path, tasks=TASKS) -> str:
     """The generated block of docs/RESULTS.md for one root: per task the arms' final return
     and AUC, the efficiency factor, the difference of final returns and the verdict."""
     lines = [
-        f"Figure: [`{root}/fig2.png`](../{root}/fig2.png); curves: `{root}/<task>/evals.csv`, `curves.csv` (gzipped in `results/`).",
+        f"Figure: [`{root}/fig2.png`](../{root}/fig2.png); curves: `{root}/<task>/evals.csv`, "
+        "`curves.csv` (gzipped in `results/`).",
         "",
     ]
     summary = []

@@ -10,6 +10,7 @@ the figure of merit: the emulator is the physical limit. Writes results/bench/ac
 
     python experiments/bench_acer.py [--num-envs 16,32] [--iterations 50] [--game breakout]
     python experiments/bench_acer.py --processes 1,2,4,8 --num-envs 16 --modes raw,fused
+    python experiments/bench_acer.py --processes 5 --env-threads 0,split,1 --modes raw,fused
 
 ``--processes``: the layout of several runs on one machine (ACER's emulators step on the
 host, one batch at a time, so one run leaves most of a 16-core machine idle). For each
@@ -18,6 +19,9 @@ start together and each times its own work (for ACER the chunk after the compili
 the aggregate env steps/s is the sum of theirs, next to P times the one-process raw ALE
 rate, with how much the timed windows overlap (1: all side by side).
 A GPU's memory is split between them (``XLA_PYTHON_CLIENT_MEM_FRACTION`` = 0.9 / P).
+``--env-threads``: each emulator batch's worker threads (ALE's default starts one per env,
+up to the cores, in every process: 5 processes of 16 envs on 16 cores run 80 threads);
+each entry is one more row per count.
 """
 
 from __future__ import annotations
@@ -37,8 +41,8 @@ from jaxpre.envs import atari
 from jaxpre.train import device_info, git_revision
 
 
-def raw_ale(game: str, num_envs: int, steps: int) -> float:
-    env = atari.make_vector_env(atari.AtariSpec(game=game, num_envs=num_envs))
+def raw_ale(game: str, num_envs: int, steps: int, threads: int = 0) -> float:
+    env = atari.make_vector_env(atari.AtariSpec(game=game, num_envs=num_envs, num_threads=threads))
     env.reset(seed=0)
     n = env.single_action_space.n
     rng = np.random.default_rng(0)
@@ -52,7 +56,9 @@ def raw_ale(game: str, num_envs: int, steps: int) -> float:
     return steps * num_envs / dt
 
 
-def _worker(mode: str, num_envs: int, iterations: int, game: str, barrier: Path, n: int):
+def _worker(
+    mode: str, num_envs: int, iterations: int, game: str, barrier: Path, n: int, threads: int
+):  # fmt: skip
     """One process of a ``--processes`` layout: wait until all ``n`` have started, then
     measure (``raw_ale``, or ``acer_driver.bench``: a compiling chunk, then the timed one).
     Prints one JSON line: the rate and the timed window (its end, and its length from the
@@ -63,24 +69,42 @@ def _worker(mode: str, num_envs: int, iterations: int, game: str, barrier: Path,
         time.sleep(0.05)
     if mode == "raw":
         steps = 500 * num_envs
-        rate = raw_ale(game, num_envs, 500)
+        rate = raw_ale(game, num_envs, 500, threads)
     else:
-        r = acer_driver.bench(num_envs, iterations, mode=mode)
+        r = acer_driver.bench(num_envs, iterations, mode=mode, env_threads=threads)
         steps = iterations * 20 * num_envs  # bench's rollouts are 20 steps
         rate = r["env_steps_per_s"]
     t1 = time.time()
     print(json.dumps({"env_steps_per_s": rate, "t0": t1 - steps / rate, "t1": t1}), flush=True)
 
 
-def layout(mode: str, procs: int, num_envs: int, iterations: int, game: str, tmp: Path):
-    """``procs`` workers at once; returns their summed rate and how much their timed
-    windows overlap (the intersection over the longest window: 1 when they all ran
-    side by side)."""
+def env_threads_for(value: str, procs: int) -> int:
+    """One ``--env-threads`` entry for ``procs`` processes: an int (0: ALE's default, a
+    thread per env up to the cores), or ``split``: the host's cores shared out,
+    ``max(1, cores // procs)`` each."""
+    if value == "split":
+        return max(1, (os.cpu_count() or 1) // procs)
+    try:
+        n = int(value)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise SystemExit(f"--env-threads entries are ints >= 0 or 'split', got {value!r}")
+    return n
+
+
+def layout(
+    mode: str, procs: int, num_envs: int, iterations: int, game: str, tmp: Path,
+    threads: int = 0,
+):  # fmt: skip
+    """``procs`` workers at once (``threads`` emulator threads each); returns their summed
+    rate and how much their timed windows overlap (the intersection over the longest
+    window: 1 when they all ran side by side)."""
     barrier = tmp / f"barrier-{mode}-{procs}-{num_envs}-{time.time_ns()}"
     env = dict(os.environ, XLA_PYTHON_CLIENT_MEM_FRACTION=f"{0.9 / procs:.3f}")
     cmd = [sys.executable, __file__, "--worker", mode, "--num-envs", str(num_envs),
            "--iterations", str(iterations), "--game", game, "--barrier", str(barrier),
-           "--processes", str(procs)]  # fmt: skip
+           "--processes", str(procs), "--env-threads", str(threads)]  # fmt: skip
     ps = [subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, text=True) for _ in range(procs)]
     outs = [json.loads(pr.communicate()[0].strip().splitlines()[-1]) for pr in ps]
     if any(pr.returncode for pr in ps):
@@ -88,7 +112,7 @@ def layout(mode: str, procs: int, num_envs: int, iterations: int, game: str, tmp
     rates = [o["env_steps_per_s"] for o in outs]
     inter = min(o["t1"] for o in outs) - max(o["t0"] for o in outs)
     longest = max(o["t1"] - o["t0"] for o in outs)
-    return {"mode": mode, "processes": procs, "num_envs": num_envs,
+    return {"mode": mode, "processes": procs, "num_envs": num_envs, "env_threads": threads,
             "env_steps_per_s": sum(rates), "per_process": rates,
             "overlap": max(0.0, inter) / longest}  # fmt: skip
 
@@ -100,13 +124,18 @@ def main():
     p.add_argument("--game", default="breakout")
     p.add_argument("--modes", default="fused,xla-act,host", help="ACER modes (and 'raw')")
     p.add_argument("--processes", default=None, help="comma-separated process counts")
+    p.add_argument(
+        "--env-threads", default="0",
+        help="comma-separated emulator threads per process: ints (0: ALE's default, one "
+        "per env up to the cores) or 'split' (cores // processes); --processes only",
+    )  # fmt: skip
     p.add_argument("--out", default=None)
     p.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     p.add_argument("--barrier", type=Path, default=None, help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.worker:
         return _worker(a.worker, int(a.num_envs), a.iterations, a.game, a.barrier,
-                       int(a.processes))  # fmt: skip
+                       int(a.processes), int(a.env_threads))  # fmt: skip
     if a.processes:
         return main_layout(a)
     dev = device_info()
@@ -150,22 +179,28 @@ def main_layout(a) -> None:
     procs = [int(x) for x in a.processes.split(",")]
     if min(procs) < 1:
         raise SystemExit(f"--processes must be >= 1, got {a.processes}")
+    threads = a.env_threads.split(",")
+    for t in threads:
+        env_threads_for(t, 1)  # a bad entry fails before anything runs
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(x) for x in a.num_envs.split(",")):
             one_raw = raw_ale(a.game, n, 500)
             for mode in a.modes.split(","):
                 for k in procs:
-                    r = layout(mode, k, n, a.iterations, a.game, Path(tmp))
-                    r["raw_ale_one_process"] = one_raw
-                    r["ratio_to_k_raw"] = r["env_steps_per_s"] / (k * one_raw)
-                    report["results"].append(r)
-                    out.write_text(json.dumps(report, indent=2))  # a cut run keeps the rest
-                    print(
-                        f"{mode:8s} {k:2d} x {n} envs: {r['env_steps_per_s']:9,.0f} env steps/s "
-                        f"in all ({4 * r['env_steps_per_s']:10,.0f} frames/s), "
-                        f"{r['ratio_to_k_raw']:.2f} of {k} x raw ALE, overlap {r['overlap']:.2f}",
-                        flush=True,
-                    )
+                    for t in dict.fromkeys(env_threads_for(x, k) for x in threads):
+                        r = layout(mode, k, n, a.iterations, a.game, Path(tmp), t)
+                        r["raw_ale_one_process"] = one_raw
+                        r["ratio_to_k_raw"] = r["env_steps_per_s"] / (k * one_raw)
+                        report["results"].append(r)
+                        out.write_text(json.dumps(report, indent=2))  # a cut run keeps the rest
+                        print(
+                            f"{mode:8s} {k:2d} x {n} envs, {t or 'default':>7} threads: "
+                            f"{r['env_steps_per_s']:9,.0f} env steps/s in all "
+                            f"({4 * r['env_steps_per_s']:10,.0f} frames/s), "
+                            f"{r['ratio_to_k_raw']:.2f} of {k} x raw ALE, "
+                            f"overlap {r['overlap']:.2f}",
+                            flush=True,
+                        )
     print(f"wrote {out}")
 
 

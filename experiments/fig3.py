@@ -635,6 +635,11 @@ def main(argv=None) -> None:
     r.add_argument("--force", action="store_true", help="rerun finished runs from the start")
     r.add_argument("--keep-checkpoints", action="store_true")
     r.add_argument("--jobs", type=int, default=1, help="runs at once, one process each")
+    r.add_argument(
+        "--env-threads", type=int,
+        help="emulator threads per run (ACERConfig.env_threads; default ALE's, one per env "
+        "up to the cores, in every process)",
+    )  # fmt: skip
     r.add_argument("--no-progress", action="store_true")
     r.add_argument("--no-plot", action="store_true", help="skip the figure and tables")
     q = sub.add_parser("plot", help="figure and docs/RESULTS.md tables from the logs")
@@ -650,6 +655,8 @@ def main(argv=None) -> None:
             p.error(f"--max-minutes must be > 0, got {a.max_minutes}")
         if a.total_frames is not None and a.total_frames < 1:
             p.error(f"--total-frames must be >= 1, got {a.total_frames}")
+        if a.env_threads is not None and a.env_threads < 0:
+            p.error(f"--env-threads must be >= 0, got {a.env_threads}")
         root = a.root or Path(scale.root)
         run(
             scale,
@@ -664,6 +671,7 @@ def main(argv=None) -> None:
             keep_checkpoints=a.keep_checkpoints,
             progress=not a.no_progress,
             jobs=a.jobs,
+            config_overrides=None if a.env_threads is None else {"env_threads": a.env_threads},
         )
         if not a.no_plot:
             games = _games(a.games) or scale.games

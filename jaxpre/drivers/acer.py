@@ -369,13 +369,20 @@ BENCH_MODES = {
 }
 
 
-def bench(num_envs: int = 4, iterations: int = 10, mode: str = "fused", seed: int = 0):
+def bench(
+    num_envs: int = 4, iterations: int = 10, mode: str = "fused", seed: int = 0,
+    env_threads: int = 0,
+):  # fmt: skip
     """Env steps/s of whole ACER iterations (paper network, 20-step rollouts, replay ratio
     4) in one of :data:`BENCH_MODES`: a first chunk of ``iterations`` (compile and warm-up),
-    then a timed chunk of ``iterations``. Returns a dict."""
+    then a timed chunk of ``iterations``. ``env_threads``: the emulator batch's worker
+    threads (``ACERConfig.env_threads``; 0: ALE's default). Returns a dict."""
     if mode not in BENCH_MODES:
         raise ValueError(f"mode must be one of {sorted(BENCH_MODES)}, got {mode!r}")
-    config = ACERConfig(num_envs=num_envs, replay_frames_per_env=500, **BENCH_MODES[mode])
+    config = ACERConfig(
+        num_envs=num_envs, replay_frames_per_env=500, env_threads=env_threads,
+        **BENCH_MODES[mode],
+    )  # fmt: skip
     carry, rows = train_acer(
         config, ACERHyper(), seed, num_iterations=2 * iterations,
         iterations_per_chunk=iterations, progress=False,
@@ -388,5 +395,6 @@ def bench(num_envs: int = 4, iterations: int = 10, mode: str = "fused", seed: in
         "updates_per_s": (rows[1]["updates"] - rows[0]["updates"]) / rows[1]["wall_s"],
         "updates_per_iteration": (rows[1]["updates"] - rows[0]["updates"]) / iterations,
         "first_chunk_s": rows[0]["wall_s"],
+        "env_threads": env_threads,
         "device": jax.devices()[0].device_kind,
     }

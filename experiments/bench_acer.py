@@ -138,6 +138,8 @@ def main():
                        int(a.processes), int(a.env_threads))  # fmt: skip
     if a.processes:
         return main_layout(a)
+    if a.env_threads != "0":
+        raise SystemExit("--env-threads applies to --processes layouts only")
     dev = device_info()
     out = Path(a.out or f"results/bench/acer-{dev['kind'].replace(' ', '-')}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -197,7 +199,8 @@ def main_layout(a) -> None:
                             f"{mode:8s} {k:2d} x {n} envs, {t or 'default':>7} threads: "
                             f"{r['env_steps_per_s']:9,.0f} env steps/s in all "
                             f"({4 * r['env_steps_per_s']:10,.0f} frames/s), "
-                            f"{r['ratio_to_k_raw']:.2f} of {k} x raw ALE, "
+                            f"{r['ratio_to_k_raw']:.2f} of {k} x one raw ALE process (default "
+                            "threads), "
                             f"overlap {r['overlap']:.2f}",
                             flush=True,
                         )

@@ -182,7 +182,7 @@ def run_one(
     seed: int,
     seeds: int,
     total_frames: int | None = None,
-    demos_dir: Path = Path("data/demos"),
+    demos_dir: Path | None = None,
     deadline: float | None = None,
     keep_checkpoints: bool = False,
     progress: bool = True,
@@ -196,6 +196,7 @@ def run_one(
 
     out = root / game / run_name(arm, seed)
     wd = work / game / run_name(arm, seed)
+    demos_dir = Path(scale.demos_dir) if demos_dir is None else Path(demos_dir)
     config, hyper = build(game, scale, arm, total_frames)
     if config_overrides:
         config = dataclasses.replace(config, **config_overrides)
@@ -285,7 +286,12 @@ def run(
         if not force and "demo_return" in info:
             now = (int(len(demos.returns)), float(np.mean(demos.returns)))
             was = (int(info.get("demos", {}).get("episodes", -1)), float(info["demo_return"]))
-            if now[0] != was[0] or not np.isclose(now[1], was[1], rtol=1e-6):
+            sha = info.get("demos", {}).get("sha256")  # folders from before session 26: none
+            if (
+                now[0] != was[0]
+                or not np.isclose(now[1], was[1], rtol=1e-6)
+                or (sha is not None and sha != _sha256(demo_path))
+            ):
                 raise SystemExit(
                     f"fig3: {root / game} holds runs pretrained on other demonstrations "
                     f"({was[0]} episodes, return {was[1]:.1f}) than {demo_path} ({now[0]} "
@@ -333,6 +339,12 @@ def _run_in_worker(first: bool, scale, root, work, game, arm, seed, kw) -> bool:
     return run_one(scale, root, work, game, arm, seed, progress=False, **kw)
 
 
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 def _write_game_info(d: Path, game, scale, config, hyper, demo_path, demos, seeds) -> None:
     """``ROOT/<game>/fig3.json``: what ``plot`` needs besides the logs (the hyperparameters
     without ``pretrain_updates``, which is the scale's in the pretrained arm, 0 in the other)."""
@@ -345,7 +357,11 @@ def _write_game_info(d: Path, game, scale, config, hyper, demo_path, demos, seed
         config=dataclasses.asdict(config),
         hyper={k: v for k, v in dataclasses.asdict(hyper).items() if k != "pretrain_updates"},
         frames_per_iteration=config.frames_per_iteration,
-        demos={"path": str(demo_path), "episodes": int(len(demos.returns))},
+        demos={
+            "path": str(demo_path),
+            "episodes": int(len(demos.returns)),
+            "sha256": _sha256(demo_path),
+        },  # fmt: skip
         demo_return=float(np.mean(demos.returns)),
         card=info.get("card") or _card(),
         command=info.get("command") or sys.argv,

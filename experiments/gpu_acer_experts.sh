@@ -43,7 +43,10 @@ case "${1:-}" in
   pack)
     pol=${2:?POLICIES}; dest=${3:?DEST}
     mkdir -p "$dest"
-    for d in "$pol"/*/; do
+    shopt -s nullglob
+    dirs=("$pol"/*/)
+    (( ${#dirs[@]} )) || { echo "gpu_acer_experts: no policies in $pol" >&2; exit 1; }
+    for d in "${dirs[@]}"; do
       g=$(basename "$d")
       tar czf "$dest/policy-$g.tgz" -C "$pol" "$g"
     done

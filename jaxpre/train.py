@@ -199,6 +199,9 @@ def make_manifest(**fields) -> dict:
 # what must match for a run_dir's checkpoint to be resumed; the run length may grow
 _RUN_KEYS = ("algo", "seed", "config", "hyper", "demos")
 _LENGTH_KEYS = ("total_sim_steps", "total_frames")
+# config fields that change only the speed, never the results: they may differ on resume
+# (ACER's emulator threads: the same frames and rewards at 1 and 2 threads, tests/test_atari_env)
+_SPEED_KEYS = ("env_threads",)
 
 
 def _check_same_run(
@@ -213,8 +216,9 @@ def _check_same_run(
 
     def key(m, k):
         v = m.get(k)
-        if k == "config" and isinstance(v, dict) and length_may_grow:
-            v = {f: x for f, x in v.items() if f not in _LENGTH_KEYS}
+        if k == "config" and isinstance(v, dict):
+            skip = _SPEED_KEYS + (_LENGTH_KEYS if length_may_grow else ())
+            v = {f: x for f, x in v.items() if f not in skip}
         return v
 
     diff = [k for k in keys if k in new and key(old, k) != key(new, k)]

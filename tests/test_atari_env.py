@@ -107,6 +107,15 @@ def test_env_is_deterministic_for_a_seed():
     np.testing.assert_array_equal(a[0], b[0])
 
 
+def test_emulator_threads_change_no_frame():
+    """ACERConfig.env_threads is a speed setting (a resume may change it: jaxpre.train's
+    _SPEED_KEYS): the same frames, rewards and ends at 1 and 2 worker threads."""
+    one = _run(dataclasses.replace(SPEC, num_envs=4, num_threads=1), 150, seed=3)
+    two = _run(dataclasses.replace(SPEC, num_envs=4, num_threads=2), 150, seed=3)
+    for x, y in zip(one, two, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
 def _run_lives(spec, steps, seed):
     """Like _run, also recording each step's lives (after the step)."""
     env = atari.HostAtari(spec, seed=seed)

@@ -152,6 +152,16 @@ def test_a_folder_refuses_runs_on_other_demonstrations(fig3, tmp_path):
         (root / "breakout" / f"{arm}-s0").mkdir()
         (root / "breakout" / f"{arm}-s0" / "done.json").write_text("{}")
     assert len(fig3.run(fig3.SCALES["cpu"], root, tmp_path / "w", seeds=1)) == 2
+    info["demos"]["sha256"] = "0" * 64  # the same statistics, another file
+    (root / "breakout" / "fig3.json").write_text(json.dumps(info))
+    with pytest.raises(SystemExit, match="other demonstrations"):
+        fig3.run(fig3.SCALES["cpu"], root, tmp_path / "w", seeds=1)
+    info["demos"]["sha256"] = fig3._sha256(ROOT / "data" / "demos" / "cpu" / "breakout.npz")
+    (root / "breakout" / "fig3.json").write_text(json.dumps(info))
+    assert len(fig3.run(fig3.SCALES["cpu"], root, tmp_path / "w", seeds=1)) == 2
+    # a folder whose fig3.json names no demonstrations is not refused
+    (root / "breakout" / "fig3.json").write_text(json.dumps({"scale": {"preset": "paper"}}))
+    assert len(fig3.run(fig3.SCALES["cpu"], root, tmp_path / "w", seeds=1)) == 2
 
 
 TINY = {**TINY_ACER, "demo_len": 4, "demo_batch": 2}  # test_acer's tiny ACER
@@ -182,6 +192,7 @@ def test_a_tiny_comparison_is_cut_resumed_and_skipped(fig3, tmp_path):
     assert np.all(fig3.read_run(cut)["pretraining"] == 0.0)
     info = json.loads((root / "breakout" / "fig3.json").read_text())
     assert info["demo_return"] == pytest.approx(25.5) and info["config"]["num_envs"] == 2
+    assert info["demos"]["sha256"] == fig3._sha256(info["demos"]["path"])
     # a third call finds both finished and runs nothing
     before = (cut / "log.csv").read_text()
     assert fig3.run(scale, root, work, **kw) == done

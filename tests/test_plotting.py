@@ -179,6 +179,8 @@ def test_sweep_curves_read_a_gzipped_curves_csv_as_the_plain_one(tmp_path):
         shutil.copyfileobj(a, b)
     assert plotting.table(zipped, "curves.csv") == zipped / "curves.csv.gz"
     assert plotting.table(zipped, "evals.csv") is None
+    shutil.copy(zipped / "curves.csv.gz", plain)  # both: the plain one (a fresh run's) first
+    assert plotting.table(plain, "curves.csv") == plain / "curves.csv"
     for column in ("eval_return", "train_return"):
         s0, c0, k0 = plotting.sweep_curves(plain, column)
         s1, c1, k1 = plotting.sweep_curves(zipped, column)

@@ -104,6 +104,13 @@ def test_resume_refuses_a_run_with_other_settings_but_may_grow(tmp_path):
         run_training(num_chunks=1, manifest=brax, **{**kw, "run_dir": d3})
     with pytest.raises(ValueError, match="different seed"):
         run_training(num_chunks=3, manifest={**m, "seed": 1}, **kw)
+    # the emulator threads change only the speed (tests/test_atari_env): another count resumes
+    threads = {**m, "config": {**m["config"], "env_threads": 0}}
+    d4 = tmp_path / "threads"
+    run_training(num_chunks=1, manifest=threads, **{**kw, "run_dir": d4})
+    three = {**m, "config": {**m["config"], "env_threads": 3}}
+    _, rows4 = run_training(num_chunks=2, manifest=three, **{**kw, "run_dir": d4})
+    assert [r["chunk"] for r in rows4] == [0, 1]
     # a longer run with the same settings continues the checkpoint
     longer = {**m, "config": {"lr": 0.1, "total_sim_steps": 50}}
     s, rows = run_training(num_chunks=5, manifest=longer, **kw)

@@ -299,10 +299,12 @@ def run(
                     f"--force to start over"
                 )
     order = [(game, arm, seed) for seed in range(seeds) for game in games for arm in ARM_NAMES]
-    if force:
-        for game, arm, seed in order:
-            shutil.rmtree(root / game / run_name(arm, seed), ignore_errors=True)
-            shutil.rmtree(work / game / run_name(arm, seed), ignore_errors=True)
+    if force:  # every run of these games, also seeds beyond this call's: they ran before
+        for game in games:
+            for d in (root / game, work / game):
+                for arm in ARM_NAMES:
+                    for r in d.glob(f"{arm}-s*"):
+                        shutil.rmtree(r, ignore_errors=True)
     finished = [root / g / run_name(a, s) for g, a, s in order]
     pending = [r for r, d in zip(order, finished, strict=True) if not (d / "done.json").exists()]
     kw = dict(seeds=seeds, total_frames=total_frames, demos_dir=demos_dir, deadline=deadline,

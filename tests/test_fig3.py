@@ -134,7 +134,7 @@ def test_another_preset_gets_the_same_share_of_pretraining_and_its_own_folder(fi
         fig3.run(a, tmp_path / "r", tmp_path / "w", games=("breakout",))
 
 
-def test_a_folder_refuses_runs_on_other_demonstrations(fig3, tmp_path):
+def test_a_folder_refuses_runs_on_other_demonstrations(fig3, tmp_path, monkeypatch):
     root = tmp_path / "r"
     (root / "breakout").mkdir(parents=True)
     info = {"scale": {"preset": "paper"}, "demos": {"episodes": 4}, "demo_return": 99.0}
@@ -162,6 +162,14 @@ def test_a_folder_refuses_runs_on_other_demonstrations(fig3, tmp_path):
     # a folder whose fig3.json names no demonstrations is not refused
     (root / "breakout" / "fig3.json").write_text(json.dumps({"scale": {"preset": "paper"}}))
     assert len(fig3.run(fig3.SCALES["cpu"], root, tmp_path / "w", seeds=1)) == 2
+    # --force starts over: every earlier run goes, also those of seeds beyond this call's
+    (root / "breakout" / "baseline-s3").mkdir()
+    (root / "breakout" / "notes").mkdir()
+    calls = []
+    monkeypatch.setattr(fig3, "run_one", lambda *a, **k: calls.append(a[3:6]) or False)
+    assert fig3.run(fig3.SCALES["cpu"], root, tmp_path / "w", seeds=1, force=True) == []
+    assert sorted(p.name for p in (root / "breakout").iterdir()) == ["fig3.json", "notes"]
+    assert calls == [("breakout", "baseline", 0)]  # then stopped: the stub did not finish
 
 
 TINY = {**TINY_ACER, "demo_len": 4, "demo_batch": 2}  # test_acer's tiny ACER

@@ -47,7 +47,6 @@ No tyro: this runs where only jax, flax, optax, ale-py and matplotlib are instal
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import json
 import math
@@ -377,11 +376,12 @@ def _write_game_info(d: Path, game, scale, config, hyper, demo_path, demos, seed
 def read_run(run_dir: Path) -> dict | None:
     """One run's curve from its ``log.csv``: ``{"frames", "returns", "pretraining",
     "done"}`` (arrays over chunks; NaN return where no episode ended in a chunk), or None."""
+    from jaxpre.plotting import read_table
+
     path = run_dir / "log.csv"
     if not path.exists():
         return None
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = read_table(path)
     if not rows:
         return None
 

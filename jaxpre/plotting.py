@@ -39,8 +39,7 @@ def read_log(run_dir) -> list[dict]:
     path = Path(run_dir) / "log.csv"
     if not path.exists():
         raise UserError(f"{run_dir} has no log.csv")
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
+    return read_table(path)
 
 
 def read_evals(run_dir) -> list[dict] | None:
@@ -48,8 +47,7 @@ def read_evals(run_dir) -> list[dict] | None:
     path = Path(run_dir) / "evals.csv"
     if not path.exists():
         return None
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
+    return read_table(path)
 
 
 def eval_curve(evals: list[dict]) -> tuple[np.ndarray, np.ndarray, tuple | None]:
@@ -107,10 +105,8 @@ def diverged_runs(sweep_dir) -> dict[int, list[int]]:
     path = Path(sweep_dir) / "summary.csv"
     if not path.exists():
         return {}
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
     out: dict[int, list[int]] = {}
-    for r in rows:
+    for r in read_table(path):
         at = r.get("diverged_at") or ""
         seeds = [int(m) for m in re.findall(r"(?:^|; )seed (\d+) chunk", at)]
         if seeds:

@@ -46,7 +46,7 @@ import numpy as np
 
 from jaxpre import report, stats
 from jaxpre.agents.cacer_config import CONFIG_PRESETS, QUICKSTART_HYPER, CACERConfig, CACERHyper
-from jaxpre.plotting import read_table, sweep_arms, table
+from jaxpre.plotting import read_table, save_png, sweep_arms, table
 
 ARMS = ("baseline", "pretrained")
 PRETRAIN_SHARE = 0.36  # of the run's updates (fig3.py: 4M of the authors' 11M agent steps)
@@ -268,7 +268,7 @@ def _plot(path: Path, data: dict, env_name: str, end: float | None) -> None:
     axes[0][0].legend()
     fig.suptitle(f"continuous ACER, {env_name}: mean and 95% band over seeds")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_png(fig, path, dpi=120)
     plt.close(fig)
 
 

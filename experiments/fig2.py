@@ -744,6 +744,8 @@ def plot_root(root: Path, tasks=TASKS) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from jaxpre.plotting import save_png
+
     written = []
     dirs = [root / t for t in tasks] + ablation_dirs(root)
     from jaxpre.plotting import table
@@ -771,7 +773,7 @@ def plot_root(root: Path, tasks=TASKS) -> list[Path]:
     fig.tight_layout(rect=(0, 0.08, 1, 0.95))
     out = root / "fig2.png"
     root.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    save_png(fig, out, dpi=110)
     plt.close(fig)
     written.append(out)
 
@@ -790,7 +792,7 @@ def plot_root(root: Path, tasks=TASKS) -> list[Path]:
         ax.legend(fontsize=7)
         fig.tight_layout()
         out = d / "ablations.png"
-        fig.savefig(out, dpi=110)
+        save_png(fig, out, dpi=110)
         plt.close(fig)
         written.append(out)
     return written

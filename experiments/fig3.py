@@ -582,6 +582,8 @@ def plot_root(root: Path, games=None) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from jaxpre.plotting import save_png
+
     games = tuple(GAMES if games is None else games)
     fig, axes = plt.subplots(1, len(games), figsize=(4.2 * len(games), 3.8), squeeze=False)
     for ax, game in zip(axes[0], games, strict=True):
@@ -618,7 +620,7 @@ def plot_root(root: Path, games=None) -> Path:
     fig.tight_layout(rect=(0, 0.1, 1, 0.94))
     root.mkdir(parents=True, exist_ok=True)
     out = root / "fig3.png"
-    fig.savefig(out, dpi=110)
+    save_png(fig, out, dpi=110)
     plt.close(fig)
     return out
 

@@ -245,6 +245,8 @@ def plot_root(root: Path, tasks, results_md: Path | None = fig2.RESULTS_MD) -> l
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from jaxpre.plotting import save_png
+
     fig, axes = plt.subplots(1, len(tasks), figsize=(6 * len(tasks), 4.5), squeeze=False)
     for ax, task in zip(axes[0], tasks, strict=True):
         data = load(root / task)
@@ -259,7 +261,7 @@ def plot_root(root: Path, tasks, results_md: Path | None = fig2.RESULTS_MD) -> l
     fig.tight_layout(rect=(0, 0.12, 1, 1))
     png = root / "methods.png"
     root.mkdir(parents=True, exist_ok=True)
-    fig.savefig(png, dpi=110)
+    save_png(fig, png, dpi=110)
     plt.close(fig)
     table = root / "table.md"
     table.write_text(tables_markdown(root, tasks))

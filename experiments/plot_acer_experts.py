@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxpre.plotting import read_log, run_curve, smooth
+from jaxpre.plotting import read_log, run_curve, save_png, smooth
 
 
 def main(argv=None) -> None:
@@ -48,7 +48,7 @@ def main(argv=None) -> None:
     axes[0][0].set_ylabel("training episode return", fontsize=8)
     fig.tight_layout()
     out = a.out or a.root / "experts.png"
-    fig.savefig(out, dpi=90)
+    save_png(fig, out, dpi=90)
     print(f"wrote {out}")
 
 

@@ -17,6 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from jaxpre.plotting import save_png  # noqa: E402
 from jaxpre.stats import bootstrap_ci  # noqa: E402
 
 
@@ -46,7 +47,7 @@ def fig2(folder):
     ax.set_title(f"{d['env']}, {d['device']}{done}", fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(Path(folder) / "curves.png", dpi=100)
+    save_png(fig, Path(folder) / "curves.png", dpi=100)
     for e in d["evals"]:
         b, p = np.array(e["eval_return"][:s]), np.array(e["eval_return"][s:])
         lo, hi = bootstrap_diff(p, b)
@@ -81,7 +82,7 @@ def experts(folders):
     axes[0, 0].set_ylabel("evaluation return (10 episodes)")
     fig.tight_layout()
     out = Path(folders[0]).parent / "gpu-experts.png"
-    fig.savefig(out, dpi=100)
+    save_png(fig, out, dpi=100)
     print(out)
 
 

@@ -19,6 +19,28 @@ import numpy as np
 from jaxpre.errors import UserError
 
 
+def save_png(fig, out, dpi: int = 110) -> Path:
+    """Write ``fig`` to ``out`` as a 256-colour palette PNG: the line plots in results/ have
+    a few dozen colours, and the palette file is about a third of matplotlib's RGBA one
+    (anti-aliased edges lose a shade or two). Written aside and renamed, so an interrupted
+    call leaves the earlier figure whole."""
+    import io
+
+    from PIL import Image
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    buf.seek(0)
+    with Image.open(buf) as im:
+        pal = im.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT)
+    tmp = out.with_name(f".{out.name}.tmp")
+    pal.save(tmp, format="PNG", optimize=True)
+    tmp.replace(out)
+    return out
+
+
 def table(d, name: str) -> Path | None:
     """``d/name``, or its gzipped copy ``d/name.gz`` (how ``results/`` keeps the large
     ``curves.csv`` tables), or None when neither exists."""
@@ -233,7 +255,6 @@ def plot_runs(run_dirs, out, *, title: str = "", labels=None, window: int = 5):
         ax.set_title(title)
     ax.legend()
     fig.tight_layout()
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
+    save_png(fig, out, dpi=120)
     plt.close(fig)
     return out

@@ -854,6 +854,8 @@ def plot_axes(res: SweepResult, out_dir: Path) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from jaxpre.plotting import save_png
+
     if res.eval_kind == "none":
         return []
     steps = res.evals["sim_steps"]
@@ -885,7 +887,7 @@ def plot_axes(res: SweepResult, out_dir: Path) -> list[str]:
         ax.legend(fontsize=8)
         fig.tight_layout()
         name = f"curves_{axis}.png" if axis is not None else "curves.png"
-        fig.savefig(out_dir / name, dpi=100)
+        save_png(fig, out_dir / name, dpi=100)
         plt.close(fig)
         written.append(name)
     return written

@@ -192,3 +192,32 @@ def test_sweep_curves_read_a_gzipped_curves_csv_as_the_plain_one(tmp_path):
                                   [-2.0, -3.0, -4.0])  # fmt: skip
     with pytest.raises(UserError, match="neither evals.csv nor curves.csv"):
         plotting.sweep_curves(tmp_path)
+
+
+def test_save_png_writes_a_palette_png_close_to_matplotlibs_and_smaller(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    fig, ax = plt.subplots(figsize=(6, 3))
+    x = np.linspace(0, 10, 400)
+    for k in range(4):
+        ax.plot(x, np.sin(x + k), label=f"arm {k}")
+        ax.fill_between(x, np.sin(x + k) - 0.2, np.sin(x + k) + 0.2, alpha=0.2)
+    ax.legend()
+    plain = tmp_path / "plain.png"
+    fig.savefig(plain, dpi=100)
+    out = plotting.save_png(fig, tmp_path / "sub" / "fig.png", dpi=100)
+    plt.close(fig)
+    assert out == tmp_path / "sub" / "fig.png"
+    assert not list((tmp_path / "sub").glob(".*tmp"))
+    with Image.open(out) as a, Image.open(plain) as b:
+        assert a.mode == "P" and a.size == b.size
+        pa = np.asarray(a.convert("RGB"), dtype=float)
+        pb = np.asarray(b.convert("RGB"), dtype=float)
+    # the same picture: the mean pixel within 1 of 255, no pixel off by much
+    assert np.abs(pa - pb).mean() < 1.0
+    assert np.quantile(np.abs(pa - pb), 0.999) < 40
+    assert out.stat().st_size < 0.6 * plain.stat().st_size

@@ -23,13 +23,17 @@ def save_png(fig, out, dpi: int = 110) -> Path:
     """Write ``fig`` to ``out`` as a 256-colour palette PNG: the line plots in results/ have
     a few dozen colours, and the palette file is about a third of matplotlib's RGBA one
     (anti-aliased edges lose a shade or two). Written aside and renamed, so an interrupted
-    call leaves the earlier figure whole."""
+    call leaves the earlier figure whole. A name that does not end in ``.png`` (``.pdf``,
+    ``.svg``) is written by matplotlib as it is."""
     import io
 
     from PIL import Image
 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    if out.suffix.lower() != ".png":
+        fig.savefig(out, dpi=dpi)
+        return out
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     buf.seek(0)

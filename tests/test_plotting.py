@@ -221,3 +221,17 @@ def test_save_png_writes_a_palette_png_close_to_matplotlibs_and_smaller(tmp_path
     assert np.abs(pa - pb).mean() < 1.0
     assert np.quantile(np.abs(pa - pb), 0.999) < 40
     assert out.stat().st_size < 0.6 * plain.stat().st_size
+
+
+def test_save_png_leaves_other_formats_to_matplotlib(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [1, 0])
+    for name, magic in (("fig.pdf", b"%PDF"), ("fig.svg", b"<?xml")):
+        out = plotting.save_png(fig, tmp_path / name)
+        assert out.read_bytes().startswith(magic)
+    plt.close(fig)

@@ -88,6 +88,7 @@ from jaxpre.agents.ddpg_methods import (
     with_method_flags,
 )
 from jaxpre.errors import ConfigError, UserError, check_ranges
+from jaxpre.plotting import save_png
 from jaxpre.stats import (
     BOOT_SEED,
     N_BOOT,
@@ -853,8 +854,6 @@ def plot_axes(res: SweepResult, out_dir: Path) -> list[str]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from jaxpre.plotting import save_png
 
     if res.eval_kind == "none":
         return []

@@ -744,12 +744,10 @@ def plot_root(root: Path, tasks=TASKS) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from jaxpre.plotting import save_png
+    from jaxpre.plotting import save_png, table
 
     written = []
     dirs = [root / t for t in tasks] + ablation_dirs(root)
-    from jaxpre.plotting import table
-
     if not any(table(d, f) for d in dirs for f in ("evals.csv", "curves.csv")):
         print(f"{root}: no runs yet, skipped")  # no figure of empty panels
         return written
@@ -772,7 +770,6 @@ def plot_root(root: Path, tasks=TASKS) -> list[Path]:
     )
     fig.tight_layout(rect=(0, 0.08, 1, 0.95))
     out = root / "fig2.png"
-    root.mkdir(parents=True, exist_ok=True)
     save_png(fig, out, dpi=110)
     plt.close(fig)
     written.append(out)

@@ -60,6 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxpre import report
+from jaxpre.plotting import read_table, save_png
 
 GAMES = ("airraid", "breakout", "carnival", "crazyclimber", "gopher")  # acer.PAPER_GAMES
 RESULTS_MD = Path("docs/RESULTS.md")
@@ -376,8 +377,6 @@ def _write_game_info(d: Path, game, scale, config, hyper, demo_path, demos, seed
 def read_run(run_dir: Path) -> dict | None:
     """One run's curve from its ``log.csv``: ``{"frames", "returns", "pretraining",
     "done"}`` (arrays over chunks; NaN return where no episode ended in a chunk), or None."""
-    from jaxpre.plotting import read_table
-
     path = run_dir / "log.csv"
     if not path.exists():
         return None
@@ -582,8 +581,6 @@ def plot_root(root: Path, games=None) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from jaxpre.plotting import save_png
-
     games = tuple(GAMES if games is None else games)
     fig, axes = plt.subplots(1, len(games), figsize=(4.2 * len(games), 3.8), squeeze=False)
     for ax, game in zip(axes[0], games, strict=True):
@@ -618,7 +615,6 @@ def plot_root(root: Path, games=None) -> Path:
         fontsize=10,
     )
     fig.tight_layout(rect=(0, 0.1, 1, 0.94))
-    root.mkdir(parents=True, exist_ok=True)
     out = root / "fig3.png"
     save_png(fig, out, dpi=110)
     plt.close(fig)

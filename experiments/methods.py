@@ -260,7 +260,6 @@ def plot_root(root: Path, tasks, results_md: Path | None = fig2.RESULTS_MD) -> l
     report.figure_legend(fig, axes[0], loc="lower center", ncol=5, fontsize=8)
     fig.tight_layout(rect=(0, 0.12, 1, 1))
     png = root / "methods.png"
-    root.mkdir(parents=True, exist_ok=True)
     save_png(fig, png, dpi=110)
     plt.close(fig)
     table = root / "table.md"

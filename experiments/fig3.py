@@ -85,6 +85,11 @@ SCALES = {
     # 1,280 frames per iteration: 3,906 iterations per run, 78 chunks of 50 (64k frames)
     # and a last one of 6, to frame 4,999,680
     "gpu": Scale("paper", 5_000_000, 7_000, 3, GAMES, 50, 5, "results/fig3", "GPU"),
+    # half the frames, for device calls of about 10 minutes (a wave of six runs in about
+    # 5 minutes): 1,953 iterations, 39 chunks of 50 and a last one of 3
+    "gpu-2.5m": Scale(
+        "paper", 2_500_000, 3_515, 3, GAMES, 50, 5, "results/fig3-2.5m", "GPU, 2.5M frames"
+    ),
     # 24 chunks of up to 10 iterations (12,800 frames) per run
     # its demonstrations: 4 episodes from the CPU-trained Breakout policy it was run with
     "cpu": Scale(
@@ -108,17 +113,19 @@ def pretrain_updates_for(config) -> int:
 
 
 def with_preset(scale: Scale, preset: str, total_frames: int | None = None) -> Scale:
-    """``scale`` under another ACER preset: its pretraining length recomputed
-    (:func:`pretrain_updates_for`) and its results folder ``ROOT-<preset>``."""
+    """``scale`` under another ACER preset or frame budget (``--total-frames``): its
+    pretraining length recomputed (:func:`pretrain_updates_for`, the same share of the run)
+    and, for another preset, its results folder ``ROOT-<preset>``."""
     from jaxpre.agents import acer
 
-    if preset == scale.preset:
-        return scale
     frames = scale.total_frames if total_frames is None else total_frames
+    if preset == scale.preset and frames == scale.total_frames:
+        return scale
     config, _ = acer.preset(GAMES[1], preset, total_frames=frames)
+    root = scale.root if preset == scale.preset else f"{scale.root}-{preset}"
     return dataclasses.replace(
-        scale, preset=preset, pretrain_updates=pretrain_updates_for(config),
-        root=f"{scale.root}-{preset}",
+        scale, preset=preset, total_frames=frames,
+        pretrain_updates=pretrain_updates_for(config), root=root,
     )  # fmt: skip
 
 

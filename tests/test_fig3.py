@@ -123,6 +123,9 @@ def test_another_preset_gets_the_same_share_of_pretraining_and_its_own_folder(fi
         assert abs(fig3.pretrain_updates_for(cfg) - sc.pretrain_updates) <= 30
     gpu = fig3.SCALES["gpu"]
     assert fig3.with_preset(gpu, "paper") is gpu
+    half = fig3.with_preset(gpu, "paper", 2_500_000)  # --total-frames: the same share
+    assert half.pretrain_updates == fig3.SCALES["gpu-2.5m"].pretrain_updates == 3515
+    assert half.total_frames == 2_500_000 and half.root == gpu.root
     a = fig3.with_preset(gpu, "authors")
     # 3,906 iterations, 36%: 1,406 with pretraining; replay from iteration 500 (10,000 steps)
     assert a.pretrain_updates == 1406 + 4 * (1406 - 500) and a.root == "results/fig3-authors"

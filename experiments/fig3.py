@@ -394,12 +394,34 @@ def read_run(run_dir: Path) -> dict | None:
     def col(k):
         return np.array([float(r[k]) if r.get(k) not in (None, "") else np.nan for r in rows])
 
-    return {
+    run = {
         "frames": col("frames"),
         "returns": col("episode_return"),
         "pretraining": col("pretraining"),
         "done": (run_dir / "done.json").exists(),
     }
+    if "episodes" in rows[0]:
+        run = fold_short_tail(run, col("episodes"))
+    return run
+
+
+def fold_short_tail(run: dict, episodes: np.ndarray) -> dict:
+    """``run`` with a last chunk shorter than half the one before it (the iterations left
+    over when a run's frames are not a whole number of chunks: 3 of 50 at 2.5M frames)
+    folded into that chunk: one point at the run's last frame whose return is the mean
+    over the episodes of both (a chunk of one or two episodes otherwise makes the curve's
+    last point, and the final return, a coin toss)."""
+    f = run["frames"]
+    if f.size < 3 or f[-1] - f[-2] >= 0.5 * (f[-2] - f[-3]):
+        return run
+    r, e = run["returns"][-2:], np.nan_to_num(episodes[-2:])
+    ok = np.isfinite(r) & (e > 0)
+    ret = float(np.sum(r[ok] * e[ok]) / np.sum(e[ok])) if ok.any() else np.nan
+    span = f[-2:] - f[-3:-1]  # the frames of each of the two chunks
+    pre = float(np.sum(run["pretraining"][-2:] * span) / np.sum(span))
+    out = {k: (v[:-1].copy() if isinstance(v, np.ndarray) else v) for k, v in run.items()}
+    out["frames"][-1], out["returns"][-1], out["pretraining"][-1] = f[-1], ret, pre
+    return out
 
 
 def pretrain_end(run: dict, frames_per_chunk: float) -> float | None:
@@ -589,7 +611,9 @@ def plot_root(root: Path, games=None) -> Path:
     import matplotlib.pyplot as plt
 
     games = tuple(GAMES if games is None else games)
-    fig, axes = plt.subplots(1, len(games), figsize=(4.2 * len(games), 3.8), squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(games), figsize=(max(4.2 * len(games), 8.0), 3.8), squeeze=False
+    )
     for ax, game in zip(axes[0], games, strict=True):
         data = load_game(root / game)
         ax.set_title(game)

@@ -99,6 +99,29 @@ def test_carry_forward_fills_chunks_without_an_episode(fig3):
     np.testing.assert_array_equal(fig3.carry_forward([1.0, 2.0]), [1.0, 2.0])
 
 
+def test_a_short_last_chunk_is_folded_into_the_one_before_by_episodes(fig3, tmp_path):
+    d = tmp_path / "run"
+    d.mkdir()
+    rows = [(64000, 10, 5, 1.0), (128000, 20, 5, 0.5), (192000, 30, 9, 0.0),
+            (195840, 90, 1, 0.0)]  # fmt: skip
+    with open(d / "log.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["frames", "episode_return", "episodes", "pretraining"])
+        w.writerows(rows)
+    r = fig3.read_run(d)
+    np.testing.assert_array_equal(r["frames"], [64000, 128000, 195840])
+    np.testing.assert_allclose(r["returns"], [10, 20, (30 * 9 + 90 * 1) / 10])
+    np.testing.assert_allclose(r["pretraining"], [1.0, 0.5, 0.0])
+    # a last chunk of no episode keeps the one before; a full last chunk is not folded
+    runs = {"frames": np.array([1.0, 2.0, 3.0, 3.1]), "returns": np.array([1.0, 2.0, 3.0, np.nan]),
+            "pretraining": np.zeros(4), "done": True}  # fmt: skip
+    out = fig3.fold_short_tail(runs, np.array([1, 1, 4, 0]))
+    np.testing.assert_array_equal(out["frames"], [1, 2, 3.1])
+    np.testing.assert_array_equal(out["returns"], [1, 2, 3])
+    full = dict(runs, frames=np.array([1.0, 2.0, 3.0, 4.0]))
+    assert fig3.fold_short_tail(full, np.ones(4)) is full
+
+
 def test_missing_demonstrations_fail_before_any_run(fig3, tmp_path):
     from jaxpre.errors import UserError
 

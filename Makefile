@@ -142,16 +142,18 @@ cacer-cpu: $(STAMP)
 # data/demos/GAME.npz, `make demos-atari GAME=...`), 3 seeds, 5M frames per run. CPU:
 # Breakout, 5 seeds, 300k frames (a baseline run: 28 min on 2 cores shared with a test
 # run; results/README.md). ACER_PRESET=authors: the authors' settings, into
-# results/fig3-authors. fig3-plot redraws
+# results/fig3-authors. FIG3_SCALE=gpu-2.5m: half the frames (a wave of six runs in about
+# 5 minutes on an H100), into results/fig3-2.5m. fig3-plot redraws
 # results/fig3*/fig3.png and the docs/RESULTS.md tables from the committed logs.
 GAMES ?= airraid,breakout,carnival,crazyclimber,gopher
+FIG3_SCALE ?= gpu
 fig3: $(STAMP)
-	$(BIN)/python experiments/fig3.py run --scale gpu --games $(GAMES) --preset $(ACER_PRESET)
+	$(BIN)/python experiments/fig3.py run --scale $(FIG3_SCALE) --games $(GAMES) --preset $(ACER_PRESET)
 
 fig3-cpu: $(STAMP)
 	$(BIN)/python experiments/fig3.py run --scale cpu
 
-FIG3_ROOTS ?= results/fig3 results/fig3-cpu
+FIG3_ROOTS ?= results/fig3 results/fig3-2.5m results/fig3-cpu
 fig3-plot: $(STAMP)
 	$(BIN)/python experiments/fig3.py plot $(FIG3_ROOTS)
 

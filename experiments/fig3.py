@@ -4,7 +4,8 @@
     python experiments/fig3.py run  --scale gpu [--games breakout,gopher] [--seeds 3]
     python experiments/fig3.py run  --scale cpu                      # Breakout on a CPU
     python experiments/fig3.py run  --scale gpu --preset authors     # the authors' settings
-    python experiments/fig3.py plot --root results/fig3 [results/fig3-cpu]
+    python experiments/fig3.py run  --scale gpu-2.5m --jobs 6        # half the frames
+    python experiments/fig3.py plot results/fig3 [results/fig3-cpu]
 
 ACER steps its emulators on the host (ALE), so the runs are not vmapped as Figure 2's are:
 each is one ``jaxpre.drivers.acer.train_acer`` call in this process, run in the order seed
@@ -20,7 +21,8 @@ chunk; resumable the same way).
 
 Scales (``SCALES``), both the 'paper' ACER preset (16 envs, 20-step rollouts, replay ratio
 4, 5,000 frames of replay per env, entropy 0.001, lambda_Q = lambda_pi = 1; README
-"Presets"): ``gpu`` 5M frames per run and 3 seeds; ``cpu`` Breakout only (the game its
+"Presets"): ``gpu`` 5M frames per run and 3 seeds; ``gpu-2.5m`` half of that (3,515
+pretraining updates), for device calls of about 10 minutes; ``cpu`` Breakout only (the game its
 CPU policy played), 300k frames, 5 seeds. The paper gives no ACER pretraining length;
 both scales pretrain for the first 36% of the run, the share of the authors' released run
 (4M of 11M agent steps, ``jaxpre.agents.acer.AUTHORS``): 7,000 updates (about 1.8M frames)

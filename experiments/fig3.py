@@ -5,6 +5,7 @@
     python experiments/fig3.py run  --scale cpu                      # Breakout on a CPU
     python experiments/fig3.py run  --scale gpu --preset authors     # the authors' settings
     python experiments/fig3.py run  --scale gpu-2.5m --jobs 6        # half the frames
+    python experiments/fig3.py run  --scale gpu-2.5m --lambda-q 0 --arms pretrained  # ablation
     python experiments/fig3.py plot results/fig3 [results/fig3-cpu]
 
 ACER steps its emulators on the host (ALE), so the runs are not vmapped as Figure 2's are:
@@ -35,6 +36,11 @@ The baseline runs without demonstrations. Demonstrations: ``data/demos/<game>.np
 (``make demos-atari GAME=...``; the five from 10M-frame GPU experts, session 26), the
 ``cpu`` scale's ``data/demos/cpu/breakout.npz`` (the CPU policy it ran with); a results
 folder holds runs pretrained on one file (a call with another refuses it without ``--force``).
+
+Ablations: ``--lambda-q 0`` (the expert policy term alone) or ``--lambda-pi 0`` (the hinge
+alone) sets one expert weight and writes to ``ROOT-lambda_q0`` (and its own work folder);
+a folder holds runs of one set of weights. With ``--arms pretrained`` only that arm runs:
+copy ``<game>/baseline-s*/`` from the main folder to compare against the same baselines.
 
 A run's curve is its ``log.csv``: per chunk, the mean raw (unclipped) return of the
 training episodes that ended in it (a chunk in which none ended carries the run's last
@@ -81,6 +87,10 @@ class Scale:
     root: str
     note: str
     demos_dir: str = "data/demos"  # <game>.npz files; the default of --demos-dir
+    # the expert terms' weights (ACERHyper.lambda_q, lambda_pi); None: the preset's. An
+    # ablation (--lambda-q 0: the policy term alone) sets one.
+    lambda_q: float | None = None
+    lambda_pi: float | None = None
 
 
 SCALES = {
@@ -140,12 +150,18 @@ ARM_NAMES = tuple(a["name"] for a in ARMS)
 
 def build(game: str, scale: Scale, arm: str, total_frames: int | None = None):
     """``(ACERConfig, ACERHyper)`` of one arm: the scale's preset and length; pretraining
-    only in the pretrained arm."""
+    only in the pretrained arm; the scale's expert weights where it sets them (both arms
+    alike, so that either arm's record names them; the baseline has no expert terms)."""
     from jaxpre.agents import acer
 
     frames = scale.total_frames if total_frames is None else total_frames
     pre = scale.pretrain_updates if arm == "pretrained" else 0
-    return acer.preset(game, scale.preset, total_frames=frames, pretrain_updates=pre)
+    config, hyper = acer.preset(game, scale.preset, total_frames=frames, pretrain_updates=pre)
+    weights = {k: getattr(scale, k) for k in EXPERT_WEIGHTS if getattr(scale, k) is not None}
+    return config, dataclasses.replace(hyper, **weights)
+
+
+EXPERT_WEIGHTS = ("lambda_q", "lambda_pi")  # Scale fields an ablation sets
 
 
 def _card() -> str:
@@ -261,9 +277,12 @@ def run(
     progress: bool = True,
     config_overrides: dict | None = None,
     jobs: int = 1,
+    arms=ARM_NAMES,
 ) -> list[Path]:
-    """Every run of ``games`` x ARMS x ``seeds`` not finished yet, seed-major (:func:`run_one`
-    each); returns the run folders in ROOT that are finished.
+    """Every run of ``games`` x ``arms`` x ``seeds`` not finished yet, seed-major
+    (:func:`run_one` each); returns the run folders in ROOT that are finished. ``arms``: a
+    subset of ARM_NAMES (an ablation's folder runs the pretrained arm alone and takes the
+    baseline's logs from the main folder).
 
     ``jobs`` > 1 runs that many at once, each in its own process (spawned: JAX does not
     survive a fork), taking the runs in the same order; the emulators of one run use the
@@ -277,6 +296,9 @@ def run(
     if unknown:
         raise SystemExit(f"fig3: unknown games {unknown}; the paper's are {', '.join(GAMES)}")
     seeds = scale.seeds if seeds is None else seeds
+    arms = tuple(arms)
+    if not arms or set(arms) - set(ARM_NAMES):
+        raise SystemExit(f"fig3: arms must be some of {', '.join(ARM_NAMES)}, got {arms}")
     if seeds < 1 or jobs < 1:
         raise SystemExit(f"fig3: --seeds and --jobs must be >= 1, got {seeds} and {jobs}")
     demos_dir = Path(scale.demos_dir) if demos_dir is None else Path(demos_dir)
@@ -292,6 +314,13 @@ def run(
                 f"fig3: {root / game} holds runs of the {ran['preset']!r} preset, this call "
                 f"asks for {scale.preset!r}: use another --root, or --force to start over"
             )
+        for k in EXPERT_WEIGHTS:
+            if not force and ran and ran.get(k) != getattr(scale, k):
+                raise SystemExit(
+                    f"fig3: {root / game} holds runs with {k} {ran.get(k)} (None: the "
+                    f"preset's), this call asks for {getattr(scale, k)}: use another "
+                    f"--root, or --force to start over"
+                )
         if not force and "demo_return" in info:
             now = (int(len(demos.returns)), float(np.mean(demos.returns)))
             was = (int(info.get("demos", {}).get("episodes", -1)), float(info["demo_return"]))
@@ -307,11 +336,11 @@ def run(
                     f"episodes, return {now[1]:.1f}): use another --root or --demos-dir, or "
                     f"--force to start over"
                 )
-    order = [(game, arm, seed) for seed in range(seeds) for game in games for arm in ARM_NAMES]
+    order = [(game, arm, seed) for seed in range(seeds) for game in games for arm in arms]
     if force:  # every run of these games, also seeds beyond this call's: they ran before
         for game in games:
             for d in (root / game, work / game):
-                for arm in ARM_NAMES:
+                for arm in arms:
                     for r in d.glob(f"{arm}-s*"):
                         shutil.rmtree(r, ignore_errors=True)
     finished = [root / g / run_name(a, s) for g, a, s in order]
@@ -689,6 +718,17 @@ def main(argv=None) -> None:
         help="emulator threads per run (ACERConfig.env_threads; default ALE's, one per env "
         "up to the cores, in every process)",
     )  # fmt: skip
+    for flag, what in (("--lambda-q", "hinge"), ("--lambda-pi", "policy term")):
+        r.add_argument(
+            flag, type=float,
+            help=f"weight of the expert {what} (default: the preset's); an ablation: "
+            f"writes to ROOT-{flag[2:].replace('-', '_')}VALUE (and its own --work)",
+        )  # fmt: skip
+    r.add_argument(
+        "--arms", default=",".join(ARM_NAMES),
+        help="comma-separated arms to run (default: both); an ablation runs 'pretrained' and "
+        "takes the baseline's logs (copy <game>/baseline-s*/ from the main folder)",
+    )  # fmt: skip
     r.add_argument("--no-progress", action="store_true")
     r.add_argument("--no-plot", action="store_true", help="skip the figure and tables")
     q = sub.add_parser("plot", help="figure and docs/RESULTS.md tables from the logs")
@@ -700,6 +740,20 @@ def main(argv=None) -> None:
         own = SCALES[a.scale]
         scale = with_preset(own, a.preset or own.preset, a.total_frames)
         suffix = "" if scale.preset == own.preset else f"-{scale.preset}"  # as with_preset's root
+        weights = {"lambda_q": a.lambda_q, "lambda_pi": a.lambda_pi}
+        weights = {k: v for k, v in weights.items() if v is not None}
+        for k, v in weights.items():
+            if not (math.isfinite(v) and v >= 0):
+                p.error(f"--{k.replace('_', '-')} must be finite and >= 0, got {v}")
+        if weights:
+            if all(weights.get(k, 1.0) == 0 for k in EXPERT_WEIGHTS):
+                p.error("--lambda-q and --lambda-pi both 0: no expert term (the baseline)")
+            tag = "".join(f"-{k}{v:g}" for k, v in weights.items())
+            scale = dataclasses.replace(scale, root=scale.root + tag, **weights)
+            suffix += tag
+        arms = tuple(x for x in a.arms.split(",") if x)
+        if not arms or set(arms) - set(ARM_NAMES):
+            p.error(f"--arms must be some of {','.join(ARM_NAMES)}, got {a.arms!r}")
         if a.max_minutes is not None and a.max_minutes <= 0:
             p.error(f"--max-minutes must be > 0, got {a.max_minutes}")
         if a.total_frames is not None and a.total_frames < 1:
@@ -721,6 +775,7 @@ def main(argv=None) -> None:
             progress=not a.no_progress,
             jobs=a.jobs,
             config_overrides=None if a.env_threads is None else {"env_threads": a.env_threads},
+            arms=arms,
         )
         if not a.no_plot:
             games = _games(a.games) or scale.games

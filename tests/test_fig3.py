@@ -160,6 +160,44 @@ def test_another_preset_gets_the_same_share_of_pretraining_and_its_own_folder(fi
         fig3.run(a, tmp_path / "r", tmp_path / "w", games=("breakout",))
 
 
+def test_an_ablation_sets_one_expert_weight_in_its_own_folders(fig3, tmp_path, monkeypatch):
+    half = fig3.SCALES["gpu-2.5m"]
+    assert fig3.build("breakout", half, "pretrained")[1].lambda_q == 1.0  # the preset's
+    got = {}
+    monkeypatch.setattr(fig3, "run", lambda scale, root, work, **k: got.update(
+        scale=scale, root=root, work=work, arms=k["arms"]) or [])  # fmt: skip
+    fig3.main(["run", "--scale", "gpu-2.5m", "--lambda-q", "0", "--arms", "pretrained",
+               "--no-plot"])  # fmt: skip
+    assert got["root"] == Path("results/fig3-2.5m-lambda_q0")
+    assert got["work"] == Path("runs/fig3-gpu-2.5m-lambda_q0") and got["arms"] == ("pretrained",)
+    for arm in fig3.ARM_NAMES:  # both arms' records name the weights
+        _, hyper = fig3.build("breakout", got["scale"], arm)
+        assert (hyper.lambda_q, hyper.lambda_pi) == (0.0, 1.0)
+    assert fig3.build("breakout", got["scale"], "baseline")[1].pretrain_updates == 0
+    for bad in (["--lambda-q", "0", "--lambda-pi", "0"], ["--lambda-pi", "-1"],
+                ["--arms", "expert"], ["--arms", ","]):  # fmt: skip
+        with pytest.raises(SystemExit):
+            fig3.main(["run", "--scale", "gpu-2.5m", *bad])
+    monkeypatch.undo()
+    # a folder of the paper's weights refuses an ablation's runs, and the other way round
+    root = tmp_path / "r"
+    (root / "breakout").mkdir(parents=True)
+    (root / "breakout" / "fig3.json").write_text(json.dumps({"scale": {"preset": "paper"}}))
+    with pytest.raises(SystemExit, match="holds runs with lambda_q None"):
+        fig3.run(got["scale"], root, tmp_path / "w", games=("breakout",))
+    info = {"scale": {"preset": "paper", "lambda_q": 0.0}}
+    (root / "breakout" / "fig3.json").write_text(json.dumps(info))
+    with pytest.raises(SystemExit, match="holds runs with lambda_q 0.0"):
+        fig3.run(half, root, tmp_path / "w", games=("breakout",))
+    # the ablation's call runs only its arm (the stub stops after the first run)
+    calls = []
+    monkeypatch.setattr(fig3, "run_one", lambda *a, **k: calls.append(a[3:6]) or False)
+    fig3.run(got["scale"], root, tmp_path / "w", games=("breakout",), arms=("pretrained",))
+    assert calls == [("breakout", "pretrained", 0)]
+    with pytest.raises(SystemExit, match="arms must be some of"):
+        fig3.run(half, root, tmp_path / "w", arms=("expert",))
+
+
 def test_a_folder_refuses_runs_on_other_demonstrations(fig3, tmp_path, monkeypatch):
     root = tmp_path / "r"
     (root / "breakout").mkdir(parents=True)

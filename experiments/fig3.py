@@ -11,7 +11,8 @@
 ACER steps its emulators on the host (ALE), so the runs are not vmapped as Figure 2's are:
 each is one ``jaxpre.drivers.acer.train_acer`` call in this process, run in the order seed
 0 of every game and arm, then seed 1, ..., so that a run cut short leaves both arms with
-the same number of seeds. Every run checkpoints into ``--work`` (default
+the same number of seeds (``--order game``: game by game instead, so that a cut leaves the
+games before it whole; a GPU job over several games). Every run checkpoints into ``--work`` (default
 ``runs/fig3-<scale>``, git-ignored: a checkpoint holds the replay, 16 envs x 5,000 frames
 of 84 x 84 bytes, 0.56 GB) and, after each call, copies its ``log.csv`` and
 ``manifest.json`` to ``ROOT/<game>/<arm>-s<seed>/``; a finished run gets a ``done.json``
@@ -278,11 +279,14 @@ def run(
     config_overrides: dict | None = None,
     jobs: int = 1,
     arms=ARM_NAMES,
+    order: str = "seed",
 ) -> list[Path]:
-    """Every run of ``games`` x ``arms`` x ``seeds`` not finished yet, seed-major
-    (:func:`run_one` each); returns the run folders in ROOT that are finished. ``arms``: a
-    subset of ARM_NAMES (an ablation's folder runs the pretrained arm alone and takes the
-    baseline's logs from the main folder).
+    """Every run of ``games`` x ``arms`` x ``seeds`` not finished yet (:func:`run_one` each);
+    returns the run folders in ROOT that are finished. ``arms``: a subset of ARM_NAMES (an
+    ablation's folder runs the pretrained arm alone and takes the baseline's logs from the
+    main folder). ``order``: 'seed' (seed-major: a cut leaves every game with as many seeds)
+    or 'game' (game-major: a cut leaves the games before it whole; with ``jobs`` = seeds x
+    arms a game is one wave, and a long job over several games keeps every worker busy).
 
     ``jobs`` > 1 runs that many at once, each in its own process (spawned: JAX does not
     survive a fork), taking the runs in the same order; the emulators of one run use the
@@ -297,6 +301,8 @@ def run(
         raise SystemExit(f"fig3: unknown games {unknown}; the paper's are {', '.join(GAMES)}")
     seeds = scale.seeds if seeds is None else seeds
     arms = tuple(arms)
+    if order not in ("seed", "game"):
+        raise SystemExit(f"fig3: order must be 'seed' or 'game', got {order!r}")
     if not arms or set(arms) - set(ARM_NAMES):
         raise SystemExit(f"fig3: arms must be some of {', '.join(ARM_NAMES)}, got {arms}")
     if seeds < 1 or jobs < 1:
@@ -336,15 +342,18 @@ def run(
                     f"episodes, return {now[1]:.1f}): use another --root or --demos-dir, or "
                     f"--force to start over"
                 )
-    order = [(game, arm, seed) for seed in range(seeds) for game in games for arm in arms]
+    if order == "seed":
+        queue = [(g, a, s) for s in range(seeds) for g in games for a in arms]
+    else:
+        queue = [(g, a, s) for g in games for s in range(seeds) for a in arms]
     if force:  # every run of these games, also seeds beyond this call's: they ran before
         for game in games:
             for d in (root / game, work / game):
                 for arm in arms:
                     for r in d.glob(f"{arm}-s*"):
                         shutil.rmtree(r, ignore_errors=True)
-    finished = [root / g / run_name(a, s) for g, a, s in order]
-    pending = [r for r, d in zip(order, finished, strict=True) if not (d / "done.json").exists()]
+    finished = [root / g / run_name(a, s) for g, a, s in queue]
+    pending = [r for r, d in zip(queue, finished, strict=True) if not (d / "done.json").exists()]
     kw = dict(seeds=seeds, total_frames=total_frames, demos_dir=demos_dir, deadline=deadline,
               keep_checkpoints=keep_checkpoints, config_overrides=config_overrides)  # fmt: skip
     if jobs == 1:
@@ -729,6 +738,11 @@ def main(argv=None) -> None:
         help="comma-separated arms to run (default: both); an ablation runs 'pretrained' and "
         "takes the baseline's logs (copy <game>/baseline-s*/ from the main folder)",
     )  # fmt: skip
+    r.add_argument(
+        "--order", choices=("seed", "game"), default="seed",
+        help="run order: 'seed' (a cut leaves every game with as many seeds) or 'game' (a "
+        "cut leaves the games before it whole; a GPU job over several games)",
+    )  # fmt: skip
     r.add_argument("--no-progress", action="store_true")
     r.add_argument("--no-plot", action="store_true", help="skip the figure and tables")
     q = sub.add_parser("plot", help="figure and docs/RESULTS.md tables from the logs")
@@ -776,6 +790,7 @@ def main(argv=None) -> None:
             jobs=a.jobs,
             config_overrides=None if a.env_threads is None else {"env_threads": a.env_threads},
             arms=arms,
+            order=a.order,
         )
         if not a.no_plot:
             games = _games(a.games) or scale.games

@@ -198,6 +198,23 @@ def test_an_ablation_sets_one_expert_weight_in_its_own_folders(fig3, tmp_path, m
         fig3.run(half, root, tmp_path / "w", arms=("expert",))
 
 
+def test_the_run_order_is_seed_major_or_game_major(fig3, tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr(fig3, "run_one", lambda *a, **k: calls.append(a[3:6]) or True)
+    sc = dataclasses.replace(fig3.SCALES["gpu-2.5m"], demos_dir="data/demos")
+    kw = dict(games=("breakout", "gopher"), seeds=2)
+    fig3.run(sc, tmp_path / "r", tmp_path / "w", **kw)
+    assert calls[:4] == [("breakout", "baseline", 0), ("breakout", "pretrained", 0),
+                         ("gopher", "baseline", 0), ("gopher", "pretrained", 0)]  # fmt: skip
+    calls.clear()
+    fig3.run(sc, tmp_path / "r", tmp_path / "w", order="game", **kw)
+    assert calls[:4] == [("breakout", "baseline", 0), ("breakout", "pretrained", 0),
+                         ("breakout", "baseline", 1), ("breakout", "pretrained", 1)]  # fmt: skip
+    assert len(calls) == 8
+    with pytest.raises(SystemExit, match="order must be"):
+        fig3.run(sc, tmp_path / "r", tmp_path / "w", order="arm", **kw)
+
+
 def test_a_folder_refuses_runs_on_other_demonstrations(fig3, tmp_path, monkeypatch):
     root = tmp_path / "r"
     (root / "breakout").mkdir(parents=True)

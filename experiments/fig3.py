@@ -12,21 +12,21 @@ ACER steps its emulators on the host (ALE), so the runs are not vmapped as Figur
 each is one ``jaxpre.drivers.acer.train_acer`` call in this process, run in the order seed
 0 of every game and arm, then seed 1, ..., so that a run cut short leaves both arms with
 the same number of seeds (``--order game``: game by game instead, so that a cut leaves the
-games before it whole; a GPU job over several games). Every run checkpoints into ``--work`` (default
-``runs/fig3-<scale>``, git-ignored: a checkpoint holds the replay, 16 envs x 5,000 frames
-of 84 x 84 bytes, 0.56 GB) and, after each call, copies its ``log.csv`` and
+games before it whole; a GPU job over several games). Every run checkpoints into
+``--work`` (default ``runs/fig3-<scale>``, git-ignored: a checkpoint holds the replay, 16
+envs x 5,000 frames of 84 x 84 bytes, 0.56 GB) and, after each call, copies its ``log.csv`` and
 ``manifest.json`` to ``ROOT/<game>/<arm>-s<seed>/``; a finished run gets a ``done.json``
 there and its checkpoint is deleted (``--keep-checkpoints`` keeps it). Running the same
 command again skips the finished runs and resumes the others from their checkpoints;
 ``--max-minutes`` stops after the chunk that crosses the limit (a call runs at least one
 chunk; resumable the same way).
 
-Scales (``SCALES``), both the 'paper' ACER preset (16 envs, 20-step rollouts, replay ratio
+Scales (``SCALES``), all the 'paper' ACER preset (16 envs, 20-step rollouts, replay ratio
 4, 5,000 frames of replay per env, entropy 0.001, lambda_Q = lambda_pi = 1; README
 "Presets"): ``gpu`` 5M frames per run and 3 seeds; ``gpu-2.5m`` half of that (3,515
-pretraining updates), for device calls of about 10 minutes; ``cpu`` Breakout only (the game its
-CPU policy played), 300k frames, 5 seeds. The paper gives no ACER pretraining length;
-both scales pretrain for the first 36% of the run, the share of the authors' released run
+pretraining updates), for device calls of about 10 minutes; ``cpu`` Breakout only (the
+game its CPU policy played), 300k frames, 5 seeds. The paper gives no ACER pretraining
+length; all pretrain for the first 36% of the run, the share of the authors' released run
 (4M of 11M agent steps, ``jaxpre.agents.acer.AUTHORS``): 7,000 updates (about 1.8M frames)
 at ``gpu``, 420 (about 108k frames) at ``cpu``, at 5 updates per 1,280-frame iteration.
 ``--preset authors`` runs the authors' released settings instead (``jaxpre.agents.acer.
@@ -320,12 +320,15 @@ def run(
                 f"fig3: {root / game} holds runs of the {ran['preset']!r} preset, this call "
                 f"asks for {scale.preset!r}: use another --root, or --force to start over"
             )
-        for k in EXPERT_WEIGHTS:
+        for k in ("total_frames", "pretrain_updates", *EXPERT_WEIGHTS):
+            if k in ("total_frames", "pretrain_updates") and k not in ran:
+                continue  # a folder's record without them: nothing to hold against
             if not force and ran and ran.get(k) != getattr(scale, k):
+                note = " (None: the preset's)" if k in EXPERT_WEIGHTS else ""
                 raise SystemExit(
-                    f"fig3: {root / game} holds runs with {k} {ran.get(k)} (None: the "
-                    f"preset's), this call asks for {getattr(scale, k)}: use another "
-                    f"--root, or --force to start over"
+                    f"fig3: {root / game} holds runs with {k} {ran.get(k)}{note}, this call "
+                    f"asks for {getattr(scale, k)}: use another --root, or --force to start "
+                    f"over"
                 )
         if not force and "demo_return" in info:
             now = (int(len(demos.returns)), float(np.mean(demos.returns)))

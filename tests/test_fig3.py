@@ -189,6 +189,13 @@ def test_an_ablation_sets_one_expert_weight_in_its_own_folders(fig3, tmp_path, m
     (root / "breakout" / "fig3.json").write_text(json.dumps(info))
     with pytest.raises(SystemExit, match="holds runs with lambda_q 0.0"):
         fig3.run(half, root, tmp_path / "w", games=("breakout",))
+    # and one of another frame budget refuses this one's (its pretraining differs too)
+    info = {"scale": {"preset": "paper", "total_frames": 5_000_000}}
+    (root / "breakout" / "fig3.json").write_text(json.dumps(info))
+    with pytest.raises(SystemExit, match="holds runs with total_frames 5000000, this call"):
+        fig3.run(half, root, tmp_path / "w", games=("breakout",))
+    info = {"scale": {"preset": "paper", "lambda_q": 0.0, "total_frames": 2_500_000}}
+    (root / "breakout" / "fig3.json").write_text(json.dumps(info))
     # the ablation's call runs only its arm (the stub stops after the first run)
     calls = []
     monkeypatch.setattr(fig3, "run_one", lambda *a, **k: calls.append(a[3:6]) or False)

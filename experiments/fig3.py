@@ -149,6 +149,16 @@ ARMS = (
 ARM_NAMES = tuple(a["name"] for a in ARMS)
 
 
+def arm_label(arm: str, info: dict) -> str:
+    """An arm's name in the figure and tables; the pretrained arm's names the expert weights
+    an ablation set (``fig3.json``'s scale), e.g. 'ACER + pretraining (lambda_Q 0)'."""
+    label = next(a["label"] for a in ARMS if a["name"] == arm)
+    sc = info.get("scale", {})
+    names = (("lambda_q", "lambda_Q"), ("lambda_pi", "lambda_pi"))
+    weights = [f"{name} {sc[k]:g}" for k, name in names if sc.get(k) is not None]
+    return f"{label} ({', '.join(weights)})" if arm == "pretrained" and weights else label
+
+
 def build(game: str, scale: Scale, arm: str, total_frames: int | None = None):
     """``(ACERConfig, ACERHyper)`` of one arm: the scale's preset and length; pretraining
     only in the pretrained arm; the scale's expert weights where it sets them (both arms
@@ -600,7 +610,7 @@ def tables_markdown(root: Path, games=GAMES) -> str:
             "|---|---|---|---|---|",
         ]
         for arm, key in (("baseline", "base"), ("pretrained", "pre")):
-            label = next(a["label"] for a in ARMS if a["name"] == arm)
+            label = arm_label(arm, data["info"])
             lines.append(
                 f"| {label} | {row[f'n_{key}']} | {report.row_ci(row, f'{key}_final', 1)} | "
                 f"{report.row_ci(row, f'{key}_auc', 1)} | {row[f'{key}_reached_frac']:.0%} |"
@@ -669,7 +679,8 @@ def plot_root(root: Path, games=None) -> Path:
         for a in ARMS:
             c = data["curves"][a["name"]]
             m, lo, hi = report.band(c)
-            ax.plot(x, m, color=a["color"], lw=1.5, label=f"{a['label']} (n={len(c)})")
+            label = f"{arm_label(a['name'], data['info'])} (n={len(c)})"
+            ax.plot(x, m, color=a["color"], lw=1.5, label=label)
             ax.fill_between(x, lo, hi, color=a["color"], alpha=0.2, lw=0)
         if data["pretrain_end"] is not None:
             ax.axvline(data["pretrain_end"], color="black", ls="--", lw=1, label="pretraining ends")

@@ -170,6 +170,12 @@ def test_an_ablation_sets_one_expert_weight_in_its_own_folders(fig3, tmp_path, m
                "--no-plot"])  # fmt: skip
     assert got["root"] == Path("results/fig3-2.5m-lambda_q0")
     assert got["work"] == Path("runs/fig3-gpu-2.5m-lambda_q0") and got["arms"] == ("pretrained",)
+    info = {"scale": dataclasses.asdict(got["scale"])}
+    assert fig3.arm_label("pretrained", info) == "ACER + pretraining (lambda_Q 0)"
+    assert fig3.arm_label("baseline", info) == "ACER"
+    assert fig3.arm_label("pretrained", {"scale": dataclasses.asdict(half)}) == (
+        "ACER + pretraining"
+    )
     for arm in fig3.ARM_NAMES:  # both arms' records name the weights
         _, hyper = fig3.build("breakout", got["scale"], arm)
         assert (hyper.lambda_q, hyper.lambda_pi) == (0.0, 1.0)

@@ -330,15 +330,16 @@ def run(
                 f"fig3: {root / game} holds runs of the {ran['preset']!r} preset, this call "
                 f"asks for {scale.preset!r}: use another --root, or --force to start over"
             )
-        for k in ("total_frames", "pretrain_updates", *EXPERT_WEIGHTS):
-            if k in ("total_frames", "pretrain_updates") and k not in ran:
-                continue  # a folder's record without them: nothing to hold against
-            if not force and ran and ran.get(k) != getattr(scale, k):
+        # what a record without the field held: the budget unknown (nothing to hold
+        # against), the weights the preset's (None; folders from before the ablations)
+        absent = {"total_frames": scale.total_frames, "pretrain_updates": scale.pretrain_updates}
+        for k in (*absent, *EXPERT_WEIGHTS):
+            was = ran.get(k, absent.get(k))
+            if not force and ran and was != getattr(scale, k):
                 note = " (None: the preset's)" if k in EXPERT_WEIGHTS else ""
                 raise SystemExit(
-                    f"fig3: {root / game} holds runs with {k} {ran.get(k)}{note}, this call "
-                    f"asks for {getattr(scale, k)}: use another --root, or --force to start "
-                    f"over"
+                    f"fig3: {root / game} holds runs with {k} {was}{note}, this call asks "
+                    f"for {getattr(scale, k)}: use another --root, or --force to start over"
                 )
         if not force and "demo_return" in info:
             now = (int(len(demos.returns)), float(np.mean(demos.returns)))

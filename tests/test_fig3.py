@@ -185,6 +185,9 @@ def test_an_ablation_sets_one_expert_weight_in_its_own_folders(fig3, tmp_path, m
         with pytest.raises(SystemExit):
             fig3.main(["run", "--scale", "gpu-2.5m", *bad])
     monkeypatch.undo()
+    # no run starts in what follows (a refusal that failed would otherwise train 2.5M frames)
+    calls = []
+    monkeypatch.setattr(fig3, "run_one", lambda *a, **k: calls.append(a[3:6]) or False)
     # a folder of the paper's weights refuses an ablation's runs, and the other way round
     root = tmp_path / "r"
     (root / "breakout").mkdir(parents=True)
@@ -203,8 +206,7 @@ def test_an_ablation_sets_one_expert_weight_in_its_own_folders(fig3, tmp_path, m
     info = {"scale": {"preset": "paper", "lambda_q": 0.0, "total_frames": 2_500_000}}
     (root / "breakout" / "fig3.json").write_text(json.dumps(info))
     # the ablation's call runs only its arm (the stub stops after the first run)
-    calls = []
-    monkeypatch.setattr(fig3, "run_one", lambda *a, **k: calls.append(a[3:6]) or False)
+    assert calls == []
     fig3.run(got["scale"], root, tmp_path / "w", games=("breakout",), arms=("pretrained",))
     assert calls == [("breakout", "pretrained", 0)]
     with pytest.raises(SystemExit, match="arms must be some of"):

@@ -6,6 +6,7 @@
     python experiments/fig3.py run  --scale gpu --preset authors     # the authors' settings
     python experiments/fig3.py run  --scale gpu-2.5m --jobs 6        # half the frames
     python experiments/fig3.py run  --scale gpu-2.5m --lambda-q 0 --arms pretrained  # ablation
+    python experiments/fig3.py ingest /tmp/job/out/fig3 results/fig3-2.5m  # a GPU job's runs
     python experiments/fig3.py plot results/fig3 [results/fig3-cpu]
 
 ACER steps its emulators on the host (ALE), so the runs are not vmapped as Figure 2's are:
@@ -432,6 +433,85 @@ def _write_game_info(d: Path, game, scale, config, hyper, demo_path, demos, seed
     _write_json(info_path, info)
 
 
+# ----------------------------------------------------------------- from a GPU job
+
+# what must agree for runs of two folders to belong in one (fig3.json's scale fields)
+SAME_RUNS = ("preset", "total_frames", "pretrain_updates", *EXPERT_WEIGHTS)
+
+
+def _mismatch(have: dict, new: dict) -> list[str]:
+    """The fields by which two ``fig3.json`` records' runs differ: the scale's
+    ``SAME_RUNS`` and the demonstrations' hash (where both records have them)."""
+    a, b = have.get("scale", {}), new.get("scale", {})
+    out = [f"{k} {a.get(k)} against {b.get(k)}" for k in SAME_RUNS if a.get(k) != b.get(k)]
+    sa, sb = have.get("demos", {}).get("sha256"), new.get("demos", {}).get("sha256")
+    if sa and sb and sa != sb:
+        out.append("other demonstrations")
+    return out
+
+
+def _frames_done(run_dir: Path) -> int:
+    rows = read_table(run_dir / "log.csv") if (run_dir / "log.csv").exists() else []
+    return int(float(rows[-1]["frames"])) if rows else 0
+
+
+def ingest(src: Path, dest: Path, games=None) -> dict[str, list[str]]:
+    """Copy the finished runs of results folder ``src`` (a GPU job's, untarred) into results
+    folder ``dest``, game by game: each ``<arm>-s<seed>/`` with a ``done.json`` that ``dest``
+    does not hold finished yet (an unfinished one there is replaced), and ``fig3.json``
+    where ``dest`` has none. A game whose runs differ from ``dest``'s (:data:`SAME_RUNS`, the
+    demonstrations) is refused before anything is copied, and so is a finished run that
+    ``dest`` holds with another ``log.csv``. Unfinished runs stay behind: they cannot
+    resume elsewhere, as their checkpoints are not in ``src``; a game without a finished
+    run leaves no trace in ``dest``. Returns the run names (``game/arm-sN``) ``copied``,
+    ``present`` (the same run already in ``dest``) and ``unfinished`` (with the frames they
+    reached), and the games with ``no finished run`` (the runs still in flight keep their
+    logs in the job's ``--work`` folder, not in ``src``)."""
+    src, dest = Path(src), Path(dest)
+    if not src.is_dir():
+        raise SystemExit(f"fig3: {src} is not a folder (untar the job's archive first)")
+    games = tuple(g for g in (games or GAMES) if (src / g / "fig3.json").exists())
+    if not games:
+        raise SystemExit(f"fig3: {src} holds no game folder with a fig3.json")
+    plan = []
+    for game in games:
+        new = json.loads((src / game / "fig3.json").read_text())
+        have_path = dest / game / "fig3.json"
+        have = json.loads(have_path.read_text()) if have_path.exists() else None
+        if have is not None and (bad := _mismatch(have, new)):
+            raise SystemExit(
+                f"fig3: {dest / game} holds other runs than {src / game}: {'; '.join(bad)}"
+            )
+        for r in sorted(src.joinpath(game).glob("*-s*")):
+            there = dest / game / r.name
+            if (r / "done.json").exists() and (there / "done.json").exists():
+                if (r / "log.csv").read_bytes() != (there / "log.csv").read_bytes():
+                    raise SystemExit(
+                        f"fig3: {there} is finished with another log.csv than {r}; "
+                        "move one of them aside"
+                    )
+        plan.append((game, new, have))
+    out = {"copied": [], "present": [], "unfinished": [], "no finished run": []}
+    for game, _, have in plan:
+        runs = sorted(src.joinpath(game).glob("*-s*"))
+        if not any((r / "done.json").exists() for r in runs):
+            out["no finished run"].append(game)  # nothing of it in dest, not even fig3.json
+        for r in runs:
+            name, there = f"{game}/{r.name}", dest / game / r.name
+            if not (r / "done.json").exists():
+                out["unfinished"].append(f"{name} ({_frames_done(r):,} frames)")
+            elif (there / "done.json").exists():
+                out["present"].append(name)
+            else:
+                if have is None and not (dest / game / "fig3.json").exists():
+                    (dest / game).mkdir(parents=True, exist_ok=True)
+                    shutil.copy2(src / game / "fig3.json", dest / game / "fig3.json")
+                shutil.rmtree(there, ignore_errors=True)
+                shutil.copytree(r, there)
+                out["copied"].append(name)
+    return out
+
+
 # ------------------------------------------------------------------------ read back
 
 
@@ -760,6 +840,10 @@ def main(argv=None) -> None:
     )  # fmt: skip
     r.add_argument("--no-progress", action="store_true")
     r.add_argument("--no-plot", action="store_true", help="skip the figure and tables")
+    g = sub.add_parser("ingest", help="copy a GPU job's finished runs into a results folder")
+    g.add_argument("src", type=Path, help="the job's results folder (e.g. out/fig3, untarred)")
+    g.add_argument("dest", type=Path, help="the results folder (e.g. results/fig3-2.5m)")
+    g.add_argument("--games", help="comma-separated (default: every game in SRC)")
     q = sub.add_parser("plot", help="figure and docs/RESULTS.md tables from the logs")
     q.add_argument("roots", type=Path, nargs="*", default=[Path(SCALES["gpu"].root)])
     q.add_argument("--games", help="comma-separated (default: the five)")
@@ -811,6 +895,11 @@ def main(argv=None) -> None:
             games = _games(a.games) or scale.games
             print(plot_root(root, games))
             write_results_md(root, games=games)
+    elif a.cmd == "ingest":
+        done = ingest(a.src, a.dest, _games(a.games))
+        for k, names in done.items():
+            print(f"fig3: {k}: {', '.join(names) if names else 'none'}")
+        print(f"fig3: now `python experiments/fig3.py plot {a.dest}`")
     else:
         for root in a.roots:
             if not root.is_dir():

@@ -92,6 +92,51 @@ def test_tables_and_figure_from_logs(fig3, tmp_path):
     assert out == root / "fig3.png" and out.stat().st_size > 10_000
 
 
+def test_ingest_copies_finished_runs_and_refuses_other_runs(fig3, tmp_path):
+    """``ingest``: a GPU job's finished runs go into the results folder, unfinished ones and
+    games without a finished run stay out; a second ingest copies nothing; a folder of
+    another budget, or a finished run with another log, is refused before any copy."""
+    src, dest = tmp_path / "job" / "fig3", tmp_path / "results"
+    _write_game(fig3, src / "breakout", BASE, PRE)
+    _write_run(src / "breakout" / "pretrained-s2", [0.0, 0.0, 0.0], PRETRAINING, done=False)
+    (src / "gopher").mkdir(parents=True)  # a game whose runs were all in flight
+    (src / "gopher" / "fig3.json").write_text((src / "breakout" / "fig3.json").read_text())
+    # an unfinished run already in dest is replaced by the finished one
+    _write_run(dest / "breakout" / "baseline-s1", [0.0], [0.0], done=False)
+    got = fig3.ingest(src, dest)
+    runs = ["baseline-s0", "baseline-s1", "pretrained-s0", "pretrained-s1"]
+    assert got["copied"] == [f"breakout/{r}" for r in runs]
+    assert got["unfinished"] == ["breakout/pretrained-s2 (3,000 frames)"]
+    assert got["no finished run"] == ["gopher"] and not (dest / "gopher").exists()
+    assert sorted(p.name for p in (dest / "breakout").iterdir()) == sorted(["fig3.json", *runs])
+    for r in runs:
+        assert (dest / "breakout" / r / "log.csv").read_bytes() == (
+            src / "breakout" / r / "log.csv"
+        ).read_bytes()
+    assert fig3.ingest(src, dest)["present"] == [f"breakout/{r}" for r in runs]
+
+    # pretrained-s2 finishes in the job, but dest's baseline-s0 has another log: refused,
+    # and pretrained-s2 is not copied either
+    (src / "breakout" / "pretrained-s2" / "done.json").write_text("{}")
+    log = dest / "breakout" / "baseline-s0" / "log.csv"
+    kept = log.read_bytes()
+    log.write_bytes(kept + b"9,9000,1.0,0.0\n")
+    with pytest.raises(SystemExit, match="baseline-s0 is finished with another log.csv"):
+        fig3.ingest(src, dest)
+    assert not (dest / "breakout" / "pretrained-s2").exists()
+    log.write_bytes(kept)
+    assert fig3.ingest(src, dest)["copied"] == ["breakout/pretrained-s2"]
+
+    # a folder of another frame budget: refused by name
+    info = json.loads((src / "breakout" / "fig3.json").read_text())
+    info["scale"]["total_frames"] += 1
+    (src / "breakout" / "fig3.json").write_text(json.dumps(info))
+    with pytest.raises(SystemExit, match="total_frames"):
+        fig3.ingest(src, dest)
+    with pytest.raises(SystemExit, match="not a folder"):
+        fig3.ingest(tmp_path / "nowhere", dest)
+
+
 def test_carry_forward_fills_chunks_without_an_episode(fig3):
     nan = float("nan")
     out = fig3.carry_forward([nan, nan, 3.0, nan, nan, 5.0, nan])

@@ -441,9 +441,15 @@ SAME_RUNS = ("preset", "total_frames", "pretrain_updates", *EXPERT_WEIGHTS)
 
 def _mismatch(have: dict, new: dict) -> list[str]:
     """The fields by which two ``fig3.json`` records' runs differ: the scale's
-    ``SAME_RUNS`` and the demonstrations' hash (where both records have them)."""
+    ``SAME_RUNS`` (a budget field where both records have it; an absent expert weight is
+    None, the preset's, as in :func:`run`'s guard) and the demonstrations' hash (where
+    both have it)."""
     a, b = have.get("scale", {}), new.get("scale", {})
-    out = [f"{k} {a.get(k)} against {b.get(k)}" for k in SAME_RUNS if a.get(k) != b.get(k)]
+    out = [
+        f"{k} {a.get(k)} against {b.get(k)}"
+        for k in SAME_RUNS
+        if (k in EXPERT_WEIGHTS or (k in a and k in b)) and a.get(k) != b.get(k)
+    ]
     sa, sb = have.get("demos", {}).get("sha256"), new.get("demos", {}).get("sha256")
     if sa and sb and sa != sb:
         out.append("other demonstrations")
@@ -470,6 +476,9 @@ def ingest(src: Path, dest: Path, games=None) -> dict[str, list[str]]:
     src, dest = Path(src), Path(dest)
     if not src.is_dir():
         raise SystemExit(f"fig3: {src} is not a folder (untar the job's archive first)")
+    unknown = sorted(set(games or ()) - set(GAMES))
+    if unknown:
+        raise SystemExit(f"fig3: unknown games {unknown}; the paper's are {', '.join(GAMES)}")
     games = tuple(g for g in (games or GAMES) if (src / g / "fig3.json").exists())
     if not games:
         raise SystemExit(f"fig3: {src} holds no game folder with a fig3.json")
@@ -490,9 +499,9 @@ def ingest(src: Path, dest: Path, games=None) -> dict[str, list[str]]:
                         f"fig3: {there} is finished with another log.csv than {r}; "
                         "move one of them aside"
                     )
-        plan.append((game, new, have))
+        plan.append((game, have))
     out = {"copied": [], "present": [], "unfinished": [], "no finished run": []}
-    for game, _, have in plan:
+    for game, have in plan:
         runs = sorted(src.joinpath(game).glob("*-s*"))
         if not any((r / "done.json").exists() for r in runs):
             out["no finished run"].append(game)  # nothing of it in dest, not even fig3.json

@@ -135,6 +135,14 @@ def test_ingest_copies_finished_runs_and_refuses_other_runs(fig3, tmp_path):
         fig3.ingest(src, dest)
     with pytest.raises(SystemExit, match="not a folder"):
         fig3.ingest(tmp_path / "nowhere", dest)
+    with pytest.raises(SystemExit, match="unknown games"):
+        fig3.ingest(src, dest, games=("pong",))
+    # an ablation's folder (the hinge off) is not the main one's
+    info["scale"]["total_frames"] -= 1
+    info["scale"]["lambda_q"] = 0.0
+    (src / "breakout" / "fig3.json").write_text(json.dumps(info))
+    with pytest.raises(SystemExit, match="lambda_q None against 0.0"):
+        fig3.ingest(src, dest)
 
 
 def test_carry_forward_fills_chunks_without_an_episode(fig3):

@@ -174,6 +174,20 @@ def build(game: str, scale: Scale, arm: str, total_frames: int | None = None):
 
 
 EXPERT_WEIGHTS = ("lambda_q", "lambda_pi")  # Scale fields an ablation sets
+# what must agree for runs to belong in one results folder (Scale fields, fig3.json "scale")
+SAME_RUNS = ("preset", "total_frames", "pretrain_updates", *EXPERT_WEIGHTS)
+
+
+def _mismatch(ran: dict, now: dict) -> list[tuple[str, object, object]]:
+    """``(field, ran's, now's)`` for each :data:`SAME_RUNS` field by which two scale records
+    (``fig3.json``'s ``scale``, ``dataclasses.asdict(Scale)``) differ. What a record without
+    the field held: the preset and the budget unknown (nothing to hold against), the
+    weights the preset's (None; folders from before the ablations)."""
+    return [
+        (k, ran.get(k), now.get(k))
+        for k in SAME_RUNS
+        if (k in EXPERT_WEIGHTS or (k in ran and k in now)) and ran.get(k) != now.get(k)
+    ]
 
 
 def _card() -> str:
@@ -326,22 +340,19 @@ def run(
         info_path = root / game / "fig3.json"
         info = json.loads(info_path.read_text()) if info_path.exists() else {}
         ran = info.get("scale", {})
-        if not force and ran.get("preset", scale.preset) != scale.preset:
+        bad = [] if force or not ran else _mismatch(ran, dataclasses.asdict(scale))
+        if bad and bad[0][0] == "preset":
             raise SystemExit(
                 f"fig3: {root / game} holds runs of the {ran['preset']!r} preset, this call "
                 f"asks for {scale.preset!r}: use another --root, or --force to start over"
             )
-        # what a record without the field held: the budget unknown (nothing to hold
-        # against), the weights the preset's (None; folders from before the ablations)
-        absent = {"total_frames": scale.total_frames, "pretrain_updates": scale.pretrain_updates}
-        for k in (*absent, *EXPERT_WEIGHTS):
-            was = ran.get(k, absent.get(k))
-            if not force and ran and was != getattr(scale, k):
-                note = " (None: the preset's)" if k in EXPERT_WEIGHTS else ""
-                raise SystemExit(
-                    f"fig3: {root / game} holds runs with {k} {was}{note}, this call asks "
-                    f"for {getattr(scale, k)}: use another --root, or --force to start over"
-                )
+        if bad:
+            k, was, now = bad[0]
+            note = " (None: the preset's)" if k in EXPERT_WEIGHTS else ""
+            raise SystemExit(
+                f"fig3: {root / game} holds runs with {k} {was}{note}, this call asks "
+                f"for {now}: use another --root, or --force to start over"
+            )
         if not force and "demo_return" in info:
             now = (int(len(demos.returns)), float(np.mean(demos.returns)))
             was = (int(info.get("demos", {}).get("episodes", -1)), float(info["demo_return"]))
@@ -435,21 +446,12 @@ def _write_game_info(d: Path, game, scale, config, hyper, demo_path, demos, seed
 
 # ----------------------------------------------------------------- from a GPU job
 
-# what must agree for runs of two folders to belong in one (fig3.json's scale fields)
-SAME_RUNS = ("preset", "total_frames", "pretrain_updates", *EXPERT_WEIGHTS)
 
-
-def _mismatch(have: dict, new: dict) -> list[str]:
-    """The fields by which two ``fig3.json`` records' runs differ: the scale's
-    ``SAME_RUNS`` (a budget field where both records have it; an absent expert weight is
-    None, the preset's, as in :func:`run`'s guard) and the demonstrations' hash (where
-    both have it)."""
-    a, b = have.get("scale", {}), new.get("scale", {})
-    out = [
-        f"{k} {a.get(k)} against {b.get(k)}"
-        for k in SAME_RUNS
-        if (k in EXPERT_WEIGHTS or (k in a and k in b)) and a.get(k) != b.get(k)
-    ]
+def _other_runs(have: dict, new: dict) -> list[str]:
+    """How two ``fig3.json`` records' runs differ: :func:`_mismatch` of their scales and
+    the demonstrations' hash (where both records have it)."""
+    diff = _mismatch(have.get("scale", {}), new.get("scale", {}))
+    out = [f"{k} {a} against {b}" for k, a, b in diff]
     sa, sb = have.get("demos", {}).get("sha256"), new.get("demos", {}).get("sha256")
     if sa and sb and sa != sb:
         out.append("other demonstrations")
@@ -487,7 +489,7 @@ def ingest(src: Path, dest: Path, games=None) -> dict[str, list[str]]:
         new = json.loads((src / game / "fig3.json").read_text())
         have_path = dest / game / "fig3.json"
         have = json.loads(have_path.read_text()) if have_path.exists() else None
-        if have is not None and (bad := _mismatch(have, new)):
+        if have is not None and (bad := _other_runs(have, new)):
             raise SystemExit(
                 f"fig3: {dest / game} holds other runs than {src / game}: {'; '.join(bad)}"
             )
@@ -505,6 +507,9 @@ def ingest(src: Path, dest: Path, games=None) -> dict[str, list[str]]:
         runs = sorted(src.joinpath(game).glob("*-s*"))
         if not any((r / "done.json").exists() for r in runs):
             out["no finished run"].append(game)  # nothing of it in dest, not even fig3.json
+        elif have is None:
+            (dest / game).mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src / game / "fig3.json", dest / game / "fig3.json")
         for r in runs:
             name, there = f"{game}/{r.name}", dest / game / r.name
             if not (r / "done.json").exists():
@@ -512,9 +517,6 @@ def ingest(src: Path, dest: Path, games=None) -> dict[str, list[str]]:
             elif (there / "done.json").exists():
                 out["present"].append(name)
             else:
-                if have is None and not (dest / game / "fig3.json").exists():
-                    (dest / game).mkdir(parents=True, exist_ok=True)
-                    shutil.copy2(src / game / "fig3.json", dest / game / "fig3.json")
                 shutil.rmtree(there, ignore_errors=True)
                 shutil.copytree(r, there)
                 out["copied"].append(name)

@@ -8,6 +8,8 @@
     python experiments/fig3.py run  --scale gpu-2.5m --lambda-q 0 --arms pretrained  # ablation
     python experiments/fig3.py ingest /tmp/job/out/fig3 results/fig3-2.5m  # a GPU job's runs
     python experiments/fig3.py plot results/fig3 [results/fig3-cpu]
+    python experiments/fig3.py plot-arms breakout results/fig3-2.5m results/fig3-2.5m-lambda_q0
+                                   # one game's pretrained arms against one baseline
 
 ACER steps its emulators on the host (ALE), so the runs are not vmapped as Figure 2's are:
 each is one ``jaxpre.drivers.acer.train_acer`` call in this process, run in the order seed
@@ -798,6 +800,107 @@ def plot_root(root: Path, games=None) -> Path:
     return out
 
 
+ABLATION_COLORS = ("tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown")
+
+
+def _run_logs(game_dir: Path, arm: str) -> dict:
+    """``{seed folder name: log.csv bytes}`` of one arm's finished runs."""
+    return {
+        d.name: (d / "log.csv").read_bytes()
+        for d in sorted(game_dir.glob(f"{arm}-s*"))
+        if (d / "done.json").exists() and (d / "log.csv").exists()
+    }
+
+
+def compare_arms(game: str, roots) -> tuple[dict, list]:
+    """One game's pretrained arms from several results folders (the main one and its
+    ablations) against one baseline: ``(baseline data, [(label, data, compare row)])``.
+    The baseline is the first folder's; every other folder must hold the same finished
+    baseline runs (an ablation's are copied from the main folder), or the comparison would
+    set its arms against different baselines, and it stops with a message."""
+    from jaxpre import stats
+
+    roots = [Path(r) for r in roots]
+    if not roots:
+        raise SystemExit("fig3: plot-arms needs at least one results folder")
+    datas = []
+    for r in roots:
+        data = load_game(r / game)
+        if data is None:
+            raise SystemExit(f"fig3: {r / game} has no finished runs of both arms")
+        datas.append(data)
+    base = _run_logs(roots[0] / game, "baseline")
+    for r in roots[1:]:
+        if _run_logs(r / game, "baseline") != base:
+            raise SystemExit(
+                f"fig3: {r / game} holds other baseline runs than {roots[0] / game}; copy "
+                f"{roots[0] / game}/baseline-s*/ there (an ablation takes the main folder's)"
+            )
+    rows = []
+    for r, data in zip(roots, datas, strict=True):
+        row = stats.compare(data["steps"], data["curves"]["baseline"], data["curves"]["pretrained"])
+        rows.append((arm_label("pretrained", data["info"]), data, row))
+    return datas[0], rows
+
+
+def arms_markdown(game: str, roots) -> str:
+    """The table of :func:`compare_arms`: each pretrained arm's final return and its
+    differences to the shared baseline (each on its own folder's common grid)."""
+    base, rows = compare_arms(game, roots)
+    lines = [
+        f"{game}: pretrained arms against one baseline ({len(base['curves']['baseline'])} "
+        f"seeds, final return {report.row_ci(rows[0][2], 'base_final', 1)})",
+        "",
+        "| arm | seeds | final return [95% CI] | difference [95% CI] | AUC difference [95% CI] "
+        "| efficiency factor [95% CI] | folder |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for (label, _, row), root in zip(rows, roots, strict=True):
+        lines.append(
+            f"| {label} | {row['n_pre']} | {report.row_ci(row, 'pre_final', 1)} | "
+            f"{report.row_ci(row, 'diff_final', 1)} | {report.row_ci(row, 'diff_auc', 1)} | "
+            f"{report.factor(row)} | `{root}` |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot_arms(game: str, roots, out: Path | None = None) -> Path:
+    """One panel: the shared baseline and the pretrained arm of each folder (:func:
+    `compare_arms`), mean and 95% band over seeds; default ``ROOTS[0]/GAME-arms.png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    base, rows = compare_arms(game, roots)
+    if len(rows) > len(ABLATION_COLORS):
+        raise SystemExit(f"fig3: plot-arms draws at most {len(ABLATION_COLORS)} folders")
+    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    arms = [(arm_label("baseline", base["info"]), base, "baseline", "tab:blue")]
+    arms += [(lab, d, "pretrained", c) for (lab, d, _), c in zip(rows, ABLATION_COLORS)]
+    for label, data, arm, color in arms:
+        c = data["curves"][arm]
+        m, lo, hi = report.band(c)
+        ax.plot(data["steps"], m, color=color, lw=1.5, label=f"{label} (n={len(c)})")
+        ax.fill_between(data["steps"], lo, hi, color=color, alpha=0.15, lw=0)
+    if base["pretrain_end"] is not None:
+        ax.axvline(base["pretrain_end"], color="black", ls="--", lw=1, label="pretraining ends")
+    if "demo_return" in base["info"]:
+        ax.axhline(
+            base["info"]["demo_return"], color="saddlebrown", ls="--", lw=1,
+            label="demonstrations",
+        )  # fmt: skip
+    ax.set(xlabel="emulator frames", ylabel="training episode return")
+    ax.set_title(f"{game}: ACER and its pretrained arms, mean and 95% bootstrap band", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    out = Path(out) if out is not None else Path(roots[0]) / f"{game}-arms.png"
+    save_png(fig, out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 # ------------------------------------------------------------------------------ CLI
 
 
@@ -855,6 +958,13 @@ def main(argv=None) -> None:
     g.add_argument("src", type=Path, help="the job's results folder (e.g. out/fig3, untarred)")
     g.add_argument("dest", type=Path, help="the results folder (e.g. results/fig3-2.5m)")
     g.add_argument("--games", help="comma-separated (default: every game in SRC)")
+    w = sub.add_parser(
+        "plot-arms",
+        help="one game's pretrained arms from several folders (an ablation) against one baseline",
+    )
+    w.add_argument("game", choices=GAMES)
+    w.add_argument("roots", type=Path, nargs="+", help="the main folder first, then ablations")
+    w.add_argument("--out", type=Path, help="figure (default: ROOTS[0]/GAME-arms.png)")
     q = sub.add_parser("plot", help="figure and docs/RESULTS.md tables from the logs")
     q.add_argument("roots", type=Path, nargs="*", default=[Path(SCALES["gpu"].root)])
     q.add_argument("--games", help="comma-separated (default: the five)")
@@ -911,6 +1021,9 @@ def main(argv=None) -> None:
         for k, names in done.items():
             print(f"fig3: {k}: {', '.join(names) if names else 'none'}")
         print(f"fig3: now `python experiments/fig3.py plot {a.dest}`")
+    elif a.cmd == "plot-arms":
+        print(arms_markdown(a.game, a.roots))
+        print(plot_arms(a.game, a.roots, a.out))
     else:
         for root in a.roots:
             if not root.is_dir():

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -90,6 +91,41 @@ def test_tables_and_figure_from_logs(fig3, tmp_path):
 
     out = fig3.plot_root(root)
     assert out == root / "fig3.png" and out.stat().st_size > 10_000
+
+
+def test_plot_arms_sets_each_folders_pretrained_arm_against_one_baseline(fig3, tmp_path):
+    import shutil
+
+    main, abl = tmp_path / "main", tmp_path / "main-lambda_q0"
+    _write_game(fig3, main / "breakout", BASE, PRE)
+    # the ablation: its own pretrained arm (here the baseline's returns: no effect), the
+    # main folder's baselines copied beside it, and its weight in fig3.json
+    _write_game(fig3, abl / "breakout", [], BASE)
+    for d in sorted((main / "breakout").glob("baseline-s*")):
+        shutil.copytree(d, abl / "breakout" / d.name)
+    info = json.loads((abl / "breakout" / "fig3.json").read_text())
+    info["scale"]["lambda_q"] = 0.0
+    (abl / "breakout" / "fig3.json").write_text(json.dumps(info))
+
+    text = fig3.arms_markdown("breakout", [main, abl])
+    assert "one baseline (2 seeds, final return 7.0 [6.0, 8.0])" in text
+    # test_stats' hand-computed example, then an arm equal to the baseline
+    assert "| ACER + pretraining | 2 | 8.0 [8.0, 8.0] | 1.0 [0.0, 2.0] |" in text
+    assert "| 8.0 [8.0, 8.0] | 1.0 [0.0, 2.0] | 4.4 [" in text and "| 2.50 [1.67, 5.00] |" in text
+    # the arm equal to the baseline: no difference and a factor of 1 (point estimates; the
+    # bootstrap resamples the arms apart, so the intervals are not points)
+    row = re.escape("| ACER + pretraining (lambda_Q 0) | 2 | 7.0 [6.0, 8.0] | 0.0 [")
+    assert re.search(row + r"[^|]*\| 0\.0 \[[^|]*\| 1\.00 \[", text), text
+    out = fig3.plot_arms("breakout", [main, abl])
+    assert out == main / "breakout-arms.png" and out.stat().st_size > 10_000
+
+    # a folder whose baselines are not the first one's is refused, and one with none
+    log = abl / "breakout" / "baseline-s1" / "log.csv"
+    log.write_text(log.read_text().replace("6.0", "5.0"))
+    with pytest.raises(SystemExit, match="holds other baseline runs than"):
+        fig3.arms_markdown("breakout", [main, abl])
+    with pytest.raises(SystemExit, match="has no finished runs of both arms"):
+        fig3.plot_arms("breakout", [main, tmp_path / "nothing"])
 
 
 def test_ingest_copies_finished_runs_and_refuses_other_runs(fig3, tmp_path):

@@ -837,7 +837,7 @@ def compare_arms(game: str, roots) -> tuple[dict, list]:
                 f"{roots[0] / game}/baseline-s*/ there (an ablation takes the main folder's)"
             )
     rows = []
-    for r, data in zip(roots, datas, strict=True):
+    for data in datas:
         row = stats.compare(data["steps"], data["curves"]["baseline"], data["curves"]["pretrained"])
         rows.append((arm_label("pretrained", data["info"]), data, row))
     return datas[0], rows
@@ -877,7 +877,8 @@ def plot_arms(game: str, roots, out: Path | None = None) -> Path:
         raise SystemExit(f"fig3: plot-arms draws at most {len(ABLATION_COLORS)} folders")
     fig, ax = plt.subplots(figsize=(7.5, 4.6))
     arms = [(arm_label("baseline", base["info"]), base, "baseline", "tab:blue")]
-    arms += [(lab, d, "pretrained", c) for (lab, d, _), c in zip(rows, ABLATION_COLORS)]
+    colors = ABLATION_COLORS[: len(rows)]
+    arms += [(lab, d, "pretrained", c) for (lab, d, _), c in zip(rows, colors, strict=True)]
     for label, data, arm, color in arms:
         c = data["curves"][arm]
         m, lo, hi = report.band(c)

@@ -13,7 +13,11 @@
 # back from the GPU machine as one archive), then DEMO_EPISODES (10) episodes into
 # OUT/GAME/GAME.npz. Waits for every game. Run it under experiments/gpu_job.sh, which
 # outlives one call and packs OUT as it goes.
-# pack: one archive per policy, DEST/policy-GAME.tgz (each under a call's 16 MiB a file).
+# SEEDS="0 1 2" (default 0) trains each game once per seed, all side by side, into
+# OUT/GAME-sSEED and POLICIES/GAME-sSEED (one seed: OUT/GAME, as before), so that the
+# strongest of several experts can be chosen by its demonstrations' return (each
+# OUT/<run>.demos.log ends with it).
+# pack: one archive per policy, DEST/policy-<run>.tgz (each under a call's 16 MiB a file).
 set -u
 export PYTHONUNBUFFERED=1
 PY=${PY:-python3}
@@ -21,22 +25,31 @@ case "${1:-}" in
   train)
     out=${2:?OUT}; pol=${3:?POLICIES}; minutes=${4:?MINUTES}; shift 4
     (( $# >= 1 )) || { echo "gpu_acer_experts: name at least one game" >&2; exit 2; }
-    n=$#
+    read -r -a seeds <<< "${SEEDS-0}"
+    (( ${#seeds[@]} >= 1 )) || { echo "gpu_acer_experts: SEEDS is empty" >&2; exit 2; }
+    for s in "${seeds[@]}"; do
+      [[ $s =~ ^[0-9]+$ ]] || { echo "gpu_acer_experts: a seed must be an integer >= 0, got '$s'" >&2; exit 2; }
+    done
+    n=$(( $# * ${#seeds[@]} ))
     mkdir -p "$out" "$pol"
     export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-$(
       awk -v n="$n" 'BEGIN { printf "%.3f", 0.9 / n }')}
     for g in "$@"; do
-      (
-        $PY -m jaxpre.cli train acer --game "$g" --preset "${ACER_PRESET:-paper}" \
-          --pretrain-updates 0 --max-minutes "$minutes" --run-dir "$out/$g" \
-          --save-policy "$pol/$g" --checkpoint-every 1000 ${TRAIN_ARGS:-} \
-          > "$out/$g.train.log" 2>&1
-        echo "$g: train exit status $?"
-        timeout "${DEMO_TIMEOUT:-240}" $PY -m jaxpre.cli demos atari --policy "$pol/$g" \
-          --episodes "${DEMO_EPISODES:-10}" --num-envs "${DEMO_ENVS:-10}" \
-          --out "$out/$g/$g.npz" > "$out/$g.demos.log" 2>&1
-        echo "$g: demos exit status $?"
-      ) &
+      for s in "${seeds[@]}"; do
+        r=$g
+        (( ${#seeds[@]} > 1 )) && r=$g-s$s
+        (
+          $PY -m jaxpre.cli train acer --game "$g" --seed "$s" --preset "${ACER_PRESET:-paper}" \
+            --pretrain-updates 0 --max-minutes "$minutes" --run-dir "$out/$r" \
+            --save-policy "$pol/$r" --checkpoint-every 1000 ${TRAIN_ARGS:-} \
+            > "$out/$r.train.log" 2>&1
+          echo "$r: train exit status $?"
+          timeout "${DEMO_TIMEOUT:-240}" $PY -m jaxpre.cli demos atari --policy "$pol/$r" \
+            --episodes "${DEMO_EPISODES:-10}" --num-envs "${DEMO_ENVS:-10}" \
+            --out "$out/$r/$g.npz" > "$out/$r.demos.log" 2>&1
+          echo "$r: demos exit status $?"
+        ) &
+      done
     done
     wait
     ;;

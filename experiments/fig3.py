@@ -660,6 +660,12 @@ def _settings_line(data: dict) -> str:
     n = {a: len(c) for a, c in data["curves"].items()}
     done = "" if data["complete"] else " **Partial: runs cut short or still to run.**"
     episodes = info.get("demos", {}).get("episodes", "?")
+    if not sc:  # a folder put together by hand, without its fig3.json
+        return (
+            f"Settings not recorded (no `fig3.json` in the game's folder); {n['baseline']} and "
+            f"{n['pretrained']} seeds ({data['n_done']['baseline']} and "
+            f"{data['n_done']['pretrained']} finished); curves up to {last:,} frames.{done}"
+        )
     return (
         f"{sc.get('preset', '?')} preset: {cfg.get('num_envs', '?')} envs, "
         f"{cfg.get('rollout_len', '?')}-step rollouts, replay ratio {cfg.get('replay_ratio', '?')}"

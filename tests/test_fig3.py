@@ -92,6 +92,13 @@ def test_tables_and_figure_from_logs(fig3, tmp_path):
     out = fig3.plot_root(root)
     assert out == root / "fig3.png" and out.stat().st_size > 10_000
 
+    # a game folder without its fig3.json says so, instead of a line of unknown settings
+    (root / "gopher" / "fig3.json").unlink()
+    fig3.write_results_md(root, md)
+    text = md.read_text()
+    assert "Settings not recorded (no `fig3.json` in the game's folder); 2 and 2 seeds" in text
+    assert "? preset" not in text and "paper preset" not in text.split("### gopher")[1]
+
 
 def test_plot_arms_sets_each_folders_pretrained_arm_against_one_baseline(fig3, tmp_path):
     import shutil

@@ -915,6 +915,17 @@ def _games(s: str | None):
     return None if s is None else tuple(g.strip() for g in s.split(",") if g.strip())
 
 
+def plot_games(root: Path) -> tuple[str, ...]:
+    """The games ``plot`` draws and tabulates in ``root`` without ``--games``: a scale's own
+    folder lists the scale's games (those not run yet too, e.g. the CPU scale's Breakout
+    alone); any other folder (an ablation, a partial job) the games it holds."""
+    for scale in SCALES.values():
+        if Path(scale.root) == Path(root):
+            return tuple(scale.games)
+    held = tuple(g for g in GAMES if (Path(root) / g).is_dir())
+    return held or GAMES
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(prog="experiments/fig3.py", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -974,7 +985,11 @@ def main(argv=None) -> None:
     w.add_argument("--out", type=Path, help="figure (default: ROOTS[0]/GAME-arms.png)")
     q = sub.add_parser("plot", help="figure and docs/RESULTS.md tables from the logs")
     q.add_argument("roots", type=Path, nargs="*", default=[Path(SCALES["gpu"].root)])
-    q.add_argument("--games", help="comma-separated (default: the five)")
+    q.add_argument(
+        "--games",
+        help="comma-separated (default: a scale's folder its scale's games, e.g. the CPU "
+        "scale's Breakout; any other folder the games it holds)",
+    )
     q.add_argument("--results-md", type=Path, default=RESULTS_MD)
     a = p.parse_args(argv)
     if a.cmd == "run":
@@ -1036,9 +1051,9 @@ def main(argv=None) -> None:
             if not root.is_dir():
                 print(f"{root}: no runs yet, skipped")
                 continue
-            games = _games(a.games)
+            games = _games(a.games) or plot_games(root)
             print(plot_root(root, games))
-            write_results_md(root, a.results_md, games=games or GAMES)
+            write_results_md(root, a.results_md, games=games)
 
 
 if __name__ == "__main__":

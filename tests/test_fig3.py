@@ -397,3 +397,21 @@ def test_a_tiny_comparison_is_cut_resumed_and_skipped(fig3, tmp_path):
     before = (cut / "log.csv").read_text()
     assert fig3.run(scale, root, work, **kw) == done
     assert (cut / "log.csv").read_text() == before
+
+
+def test_plot_draws_a_scales_games_or_the_games_a_folder_holds(fig3, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    cpu, half = fig3.SCALES["cpu"], fig3.SCALES["gpu-2.5m"]
+    assert fig3.plot_games(Path(cpu.root)) == ("breakout",) == tuple(cpu.games)
+    assert fig3.plot_games(Path(half.root)) == fig3.GAMES  # the five, run or not
+    abl = Path(half.root + "-lambda_q0")
+    (abl / "breakout").mkdir(parents=True)
+    (abl / "notes").mkdir()
+    assert fig3.plot_games(abl) == ("breakout",)
+    assert fig3.plot_games(tmp_path / "empty") == fig3.GAMES
+    # the CLI: an ablation folder's tables name its game alone
+    _write_game(fig3, abl / "breakout", BASE, PRE)
+    md = tmp_path / "R.md"
+    fig3.main(["plot", str(abl), "--results-md", str(md)])
+    text = md.read_text()
+    assert "### breakout" in text and "### gopher" not in text and "not yet run" not in text

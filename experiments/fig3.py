@@ -755,6 +755,24 @@ def write_results_md(root: Path, path: Path = RESULTS_MD, games=GAMES) -> None:
 # ----------------------------------------------------------------------------- plot
 
 
+def _curve(ax, x, curves, color, label: str, alpha: float) -> None:
+    """An arm's seed mean and its 95% bootstrap band, labelled with its seed count."""
+    m, lo, hi = report.band(curves)
+    ax.plot(x, m, color=color, lw=1.5, label=f"{label} (n={len(curves)})")
+    ax.fill_between(x, lo, hi, color=color, alpha=alpha, lw=0)
+
+
+def _reference_lines(ax, data: dict) -> None:
+    """Pretraining's end (mean over the pretrained runs) and the demonstrations' return."""
+    if data["pretrain_end"] is not None:
+        ax.axvline(data["pretrain_end"], color="black", ls="--", lw=1, label="pretraining ends")
+    if "demo_return" in data["info"]:
+        ax.axhline(
+            data["info"]["demo_return"], color="saddlebrown", ls="--", lw=1,
+            label="demonstrations",
+        )  # fmt: skip
+
+
 def plot_root(root: Path, games=None) -> Path:
     """``ROOT/fig3.png``: a panel per game (the five, or ``games``), mean and 95% band over
     seeds per arm, pretraining's end and the demonstrations' return."""
@@ -777,18 +795,9 @@ def plot_root(root: Path, games=None) -> Path:
             continue
         x = data["steps"]
         for a in ARMS:
-            c = data["curves"][a["name"]]
-            m, lo, hi = report.band(c)
-            label = f"{arm_label(a['name'], data['info'])} (n={len(c)})"
-            ax.plot(x, m, color=a["color"], lw=1.5, label=label)
-            ax.fill_between(x, lo, hi, color=a["color"], alpha=0.2, lw=0)
-        if data["pretrain_end"] is not None:
-            ax.axvline(data["pretrain_end"], color="black", ls="--", lw=1, label="pretraining ends")
-        if "demo_return" in data["info"]:
-            ax.axhline(
-                data["info"]["demo_return"], color="saddlebrown", ls="--", lw=1,
-                label="demonstrations",
-            )  # fmt: skip
+            label = arm_label(a["name"], data["info"])
+            _curve(ax, x, data["curves"][a["name"]], a["color"], label, alpha=0.2)
+        _reference_lines(ax, data)
         if not data["complete"]:
             ax.set_title(f"{game} (partial)")
         ax.set_xlabel("emulator frames")
@@ -886,17 +895,8 @@ def plot_arms(game: str, roots, out: Path | None = None) -> Path:
     colors = ABLATION_COLORS[: len(rows)]
     arms += [(lab, d, "pretrained", c) for (lab, d, _), c in zip(rows, colors, strict=True)]
     for label, data, arm, color in arms:
-        c = data["curves"][arm]
-        m, lo, hi = report.band(c)
-        ax.plot(data["steps"], m, color=color, lw=1.5, label=f"{label} (n={len(c)})")
-        ax.fill_between(data["steps"], lo, hi, color=color, alpha=0.15, lw=0)
-    if base["pretrain_end"] is not None:
-        ax.axvline(base["pretrain_end"], color="black", ls="--", lw=1, label="pretraining ends")
-    if "demo_return" in base["info"]:
-        ax.axhline(
-            base["info"]["demo_return"], color="saddlebrown", ls="--", lw=1,
-            label="demonstrations",
-        )  # fmt: skip
+        _curve(ax, data["steps"], data["curves"][arm], color, label, alpha=0.15)
+    _reference_lines(ax, base)
     ax.set(xlabel="emulator frames", ylabel="training episode return")
     ax.set_title(f"{game}: ACER and its pretrained arms, mean and 95% bootstrap band", fontsize=10)
     ax.grid(alpha=0.3)

@@ -30,6 +30,8 @@ case "${1:-}" in
     for s in "${seeds[@]}"; do
       [[ $s =~ ^[0-9]+$ ]] || { echo "gpu_acer_experts: a seed must be an integer >= 0, got '$s'" >&2; exit 2; }
     done
+    (( $(printf '%s\n' "${seeds[@]}" | sort -u | wc -l) == ${#seeds[@]} )) \
+      || { echo "gpu_acer_experts: SEEDS names a seed twice: '${SEEDS}'" >&2; exit 2; }
     n=$(( $# * ${#seeds[@]} ))
     mkdir -p "$out" "$pol"
     export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-$(

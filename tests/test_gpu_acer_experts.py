@@ -78,7 +78,7 @@ def test_several_seeds_run_side_by_side_into_their_own_folders(tmp_path):
 
 
 def test_bad_seeds_and_no_game_are_refused_before_any_run(tmp_path):
-    for seeds in ("1 x", "-1", ""):
+    for seeds in ("1 x", "-1", "", "2 1 2"):
         p, _, _, lines = _train(tmp_path, "gopher", seeds=seeds)
         assert p.returncode == 2 and lines == [], (seeds, p.stderr)
         assert "gpu_acer_experts:" in p.stderr

@@ -10,6 +10,7 @@
     python experiments/fig3.py plot results/fig3 [results/fig3-cpu]
     python experiments/fig3.py plot-arms breakout results/fig3-2.5m results/fig3-2.5m-lambda_q0
                                    # one game's pretrained arms against one baseline
+    python experiments/fig3.py diagnostics results/fig3-2.5m  # the logs while pretraining, after
 
 ACER steps its emulators on the host (ALE), so the runs are not vmapped as Figure 2's are:
 each is one ``jaxpre.drivers.acer.train_acer`` call in this process, run in the order seed
@@ -752,6 +753,95 @@ def write_results_md(root: Path, path: Path = RESULTS_MD, games=GAMES) -> None:
     report.replace_block(path, begin, end, text, "# Results\n")
 
 
+DIAGNOSTICS = ("grad_norm", "kl_avg", "entropy", "expert_hinge")
+
+
+def _logs(game_dir: Path, arm: str) -> list[dict]:
+    """Per run of an arm (the finished ones where every arm has two, as ``load_game``
+    keeps them; otherwise all), its log's columns as arrays over chunks."""
+    dirs = sorted(game_dir.glob(f"{arm}-s*"))
+    done = [d for d in dirs if (d / "done.json").exists()]
+    out = []
+    for d in done if len(done) >= 2 else dirs:
+        rows = read_table(d / "log.csv") if (d / "log.csv").exists() else []
+        if rows:
+            out.append({k: np.array([float(r.get(k) or "nan") for r in rows])
+                        for k in ("frames", "pretraining", *DIAGNOSTICS)})  # fmt: skip
+    return out
+
+
+def diagnostics(game_dir: Path) -> dict | None:
+    """What the learner's logs say while the expert terms are on and after: per arm, the
+    chunk medians (and ranges) of ``DIAGNOSTICS`` over every run, in two spans set by the
+    pretrained arm: to the last chunk that every pretrained run spends wholly pretraining
+    (``during``), and from the first chunk in which none pretrains any more (``after``;
+    the chunks between, where runs stop, are in neither). None without pretrained runs
+    that pretrained, or a game folder of neither arm."""
+    logs = {a: _logs(game_dir, a) for a in ARM_NAMES}
+    pre = [r for r in logs["pretrained"] if np.any(r["pretraining"] > 0)]
+    if not pre or not logs["baseline"]:
+        return None
+
+    def last_whole(r):  # the last frame of a chunk at pretraining 1 (they come first)
+        whole = r["pretraining"] >= 1.0
+        return r["frames"][whole][-1] if whole.any() else -np.inf
+
+    def first_none(r):  # the first frame from which the run never pretrains again
+        on = np.flatnonzero(r["pretraining"] > 0)
+        return r["frames"][on[-1] + 1] if on[-1] + 1 < r["frames"].size else np.inf
+
+    during = float(min(last_whole(r) for r in pre))
+    after = float(max(first_none(r) for r in pre))
+    out = {"during_until": during, "after_from": after, "arms": {}}
+    for arm, runs in logs.items():
+        spans = {}
+        for span, keep in (("during", lambda f: f <= during), ("after", lambda f: f >= after)):
+            vals = {}
+            for k in DIAGNOSTICS:
+                v = np.concatenate([r[k][keep(r["frames"])] for r in runs])
+                v = v[np.isfinite(v)]
+                vals[k] = (float(np.median(v)), float(v.min()), float(v.max())) if v.size else None
+            spans[span] = vals
+        out["arms"][arm] = {"runs": len(runs), **spans}
+    return out
+
+
+def diagnostics_markdown(root: Path, games) -> str:
+    """``diagnostics`` of each game in ``root`` as one table a game."""
+
+    def cell(v, digits=3):
+        return "-" if v is None else f"{v[0]:.{digits}g} [{v[1]:.{digits}g}, {v[2]:.{digits}g}]"
+
+    lines = [
+        f"Chunk medians [min, max] over every run's chunks (`{root}`): the gradient norm "
+        "before clipping, the KL to the average policy, the policy's entropy, the expert "
+        "hinge (computed only while a run pretrains, trained only where lambda_Q > 0).",
+        "",
+    ]
+    for game in games:
+        d = diagnostics(Path(root) / game)
+        if d is None:
+            continue
+        lines += [
+            f"{game}: while pretraining, to frame {d['during_until']:,.0f}; after, from "
+            f"frame {d['after_from']:,.0f}",
+            "",
+            "| arm | runs | span | grad norm | kl_avg | entropy | expert hinge |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for arm, a in d["arms"].items():
+            label = arm_label(arm, load_game(Path(root) / game)["info"])
+            for span in ("during", "after"):
+                v = a[span]
+                hinge = v["expert_hinge"] if (arm, span) == ("pretrained", "during") else None
+                lines.append(
+                    f"| {label} | {a['runs']} | {span} | {cell(v['grad_norm'])} | "
+                    f"{cell(v['kl_avg'])} | {cell(v['entropy'])} | {cell(hinge)} |"
+                )
+        lines.append("")
+    return "\n".join(lines)
+
+
 # ----------------------------------------------------------------------------- plot
 
 
@@ -983,6 +1073,12 @@ def main(argv=None) -> None:
     w.add_argument("game", choices=GAMES)
     w.add_argument("roots", type=Path, nargs="+", help="the main folder first, then ablations")
     w.add_argument("--out", type=Path, help="figure (default: ROOTS[0]/GAME-arms.png)")
+    d = sub.add_parser(
+        "diagnostics",
+        help="the logs' gradient norm, KL, entropy and hinge while pretraining and after",
+    )
+    d.add_argument("roots", type=Path, nargs="+")
+    d.add_argument("--games", help="comma-separated (default: as plot's)")
     q = sub.add_parser("plot", help="figure and docs/RESULTS.md tables from the logs")
     q.add_argument("roots", type=Path, nargs="*", default=[Path(SCALES["gpu"].root)])
     q.add_argument(
@@ -1043,6 +1139,9 @@ def main(argv=None) -> None:
         for k, names in done.items():
             print(f"fig3: {k}: {', '.join(names) if names else 'none'}")
         print(f"fig3: now `python experiments/fig3.py plot {a.dest}`")
+    elif a.cmd == "diagnostics":
+        for root in a.roots:
+            print(diagnostics_markdown(root, _games(a.games) or plot_games(root)))
     elif a.cmd == "plot-arms":
         print(arms_markdown(a.game, a.roots))
         print(plot_arms(a.game, a.roots, a.out))

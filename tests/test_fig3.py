@@ -415,3 +415,43 @@ def test_plot_draws_a_scales_games_or_the_games_a_folder_holds(fig3, tmp_path, m
     fig3.main(["plot", str(abl), "--results-md", str(md)])
     text = md.read_text()
     assert "### breakout" in text and "### gopher" not in text and "not yet run" not in text
+
+
+def test_diagnostics_split_the_logs_where_every_run_pretrains_and_where_none_does(fig3, tmp_path):
+    game = tmp_path / "r" / "breakout"
+    cols = ["chunk", "frames", "episode_return", "pretraining", *fig3.DIAGNOSTICS]
+    runs = {  # pretraining per chunk; the grad norm per chunk is its own index + offset
+        "pretrained-s0": ([1, 1, 0.5, 0, 0], 10.0),
+        "pretrained-s1": ([1, 1, 1, 0.2, 0], 20.0),
+        "baseline-s0": ([0] * 5, 0.0),
+        "baseline-s1": ([0] * 5, 100.0),
+    }
+    for name, (pre, off) in runs.items():
+        d = game / name
+        d.mkdir(parents=True)
+        (d / "done.json").write_text("{}")
+        with open(d / "log.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=cols)
+            w.writeheader()
+            for c, st in enumerate(STEPS):
+                w.writerow({"chunk": c, "frames": st, "episode_return": 1.0, "pretraining": pre[c],
+                            "grad_norm": off + c, "kl_avg": 0.5, "entropy": 1.0 - 0.1 * c,
+                            "expert_hinge": 2.0 if pre[c] > 0 else 0.0})  # fmt: skip
+    d = fig3.diagnostics(game)
+    # every pretrained run is wholly pretraining to chunk 1 (frame 2000); none from frame 5000
+    assert (d["during_until"], d["after_from"]) == (2000.0, 5000.0)
+    pre, base = d["arms"]["pretrained"], d["arms"]["baseline"]
+    assert pre["runs"] == base["runs"] == 2
+    assert pre["during"]["grad_norm"] == (15.5, 10.0, 21.0)  # chunks 0-1 of both: 10 11 20 21
+    assert pre["after"]["grad_norm"] == (19.0, 14.0, 24.0)  # chunk 4 of both: 14 24
+    assert base["during"]["grad_norm"] == (50.5, 0.0, 101.0)
+    assert base["after"]["entropy"] == pytest.approx((0.6, 0.6, 0.6))
+    assert pre["during"]["expert_hinge"] == (2.0, 2.0, 2.0)
+    text = fig3.diagnostics_markdown(tmp_path / "r", ["breakout", "gopher"])
+    assert "breakout: while pretraining, to frame 2,000; after, from frame 5,000" in text
+    assert "| ACER + pretraining | 2 | during | 15.5 [10, 21] | 0.5 [0.5, 0.5] |" in text
+    # the hinge only where it is computed: the pretrained arm while pretraining
+    assert text.count("| 2 [2, 2] |") == 1
+    rows = [x for x in text.splitlines() if x.startswith("| ACER | 2 |")]
+    assert len(rows) == 2 and all(x.endswith("| - |") for x in rows), rows
+    assert "gopher" not in text  # no runs

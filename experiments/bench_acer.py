@@ -7,8 +7,12 @@ whole ACER iterations (paper network, 20-step rollouts, replay ratio 4) in three
 jitted scan), ``xla-act`` (jitted acting, updates dispatched from the host) and ``host``
 (host env loop). The ratio of each to the raw speed is
 the figure of merit: the emulator is the physical limit. Writes results/bench/acer-<card>.json.
+``--modes parts`` times an iteration's parts apart (``jaxpre.drivers.acer.bench_parts``:
+acting, on-policy and replay updates, sampling) against the fused chunk, in ms per
+iteration, next to raw ALE's time for the same env steps: where the chunk's time goes.
 
     python experiments/bench_acer.py [--num-envs 16,32] [--iterations 50] [--game breakout]
+    python experiments/bench_acer.py --num-envs 16,32 --modes parts
     python experiments/bench_acer.py --processes 1,2,4,8 --num-envs 16 --modes raw,fused
     python experiments/bench_acer.py --processes 5 --env-threads 0,split,1 --modes raw,fused
 
@@ -122,7 +126,11 @@ def main():
     p.add_argument("--num-envs", default="16", help="comma-separated env counts")
     p.add_argument("--iterations", type=int, default=50, help="per timed chunk, as training")
     p.add_argument("--game", default="breakout")
-    p.add_argument("--modes", default="fused,xla-act,host", help="ACER modes (and 'raw')")
+    p.add_argument(
+        "--modes", default="fused,xla-act,host",
+        help="ACER modes (and 'raw'; 'parts': acting, updates and replay timed apart against "
+        "the fused chunk, ms per iteration)",
+    )  # fmt: skip
     p.add_argument("--processes", default=None, help="comma-separated process counts")
     p.add_argument(
         "--env-threads", default="0",
@@ -155,6 +163,21 @@ def main():
         raw = raw_ale(a.game, n, 500)
         print(f"raw ALE {raw:,.0f} env steps/s ({n} envs, {a.game})", flush=True)
         for mode in a.modes.split(","):
+            if mode == "parts":
+                r = acer_driver.bench_parts(n, a.iterations)
+                r["raw_ale_env_steps_per_s"] = raw
+                r["raw_ale_ms"] = r["rollout_len"] * n / raw * 1e3  # one rollout's env steps
+                report["results"].append(r)
+                out.write_text(json.dumps(report, indent=2))
+                print(
+                    f"  ACER parts, ms per iteration: raw ALE {r['raw_ale_ms']:.1f}, acting "
+                    f"{r['act_ms']:.1f}, on-policy update {r['on_policy_update_ms']:.2f}, "
+                    f"{r['replay_updates_per_iteration']:.2f} replay updates x "
+                    f"{r['replay_update_ms']:.2f} (sampling {r['replay_sample_ms']:.2f}); parts "
+                    f"{r['parts_ms']:.1f} against the fused chunk's {r['chunk_ms']:.1f}",
+                    flush=True,
+                )
+                continue
             r = acer_driver.bench(n, a.iterations, mode=mode)
             r["raw_ale_env_steps_per_s"] = raw
             r["ratio_to_raw_ale"] = r["env_steps_per_s"] / raw

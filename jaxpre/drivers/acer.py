@@ -379,22 +379,123 @@ def bench(
     threads (``ACERConfig.env_threads``; 0: ALE's default). Returns a dict."""
     if mode not in BENCH_MODES:
         raise ValueError(f"mode must be one of {sorted(BENCH_MODES)}, got {mode!r}")
-    config = ACERConfig(
-        num_envs=num_envs, replay_frames_per_env=500, env_threads=env_threads,
-        **BENCH_MODES[mode],
-    )  # fmt: skip
-    carry, rows = train_acer(
-        config, ACERHyper(), seed, num_iterations=2 * iterations,
-        iterations_per_chunk=iterations, progress=False,
-    )  # fmt: skip
-    steps = iterations * config.rollout_len * num_envs
+    config = ACERConfig(num_envs=num_envs, replay_frames_per_env=500, env_threads=env_threads)
     return {
         "num_envs": num_envs,
         "mode": mode,
-        "env_steps_per_s": steps / rows[1]["wall_s"],
-        "updates_per_s": (rows[1]["updates"] - rows[0]["updates"]) / rows[1]["wall_s"],
-        "updates_per_iteration": (rows[1]["updates"] - rows[0]["updates"]) / iterations,
-        "first_chunk_s": rows[0]["wall_s"],
+        **_bench_config(config, iterations, mode, seed),
         "env_threads": env_threads,
         "device": jax.devices()[0].device_kind,
+    }
+
+
+def bench_parts(
+    num_envs: int = 16, iterations: int = 50, seed: int = 0, env_threads: int = 0,
+    chunk_mode: str = "fused", config_overrides: dict | None = None,
+):  # fmt: skip
+    """Where an iteration's time goes, each part timed apart in this process, then the
+    whole: acting (``iterations`` jitted rollouts through ALE's FFI, fixed parameters: the
+    CNN's forward passes and the emulators, one after the other as in a chunk), on-policy
+    updates (as many as a chunk's iterations make, chained on one rollout batch), replay
+    updates (a sequence sampled from a store of the rollouts, then the update), the sampling
+    alone, and ``chunk_mode``'s chunk (:func:`bench`). Milliseconds per iteration; the
+    parts' sum against the chunk's says how much of it is neither (host waits, launches),
+    and the acting against raw ALE (timed by the caller) what the forward passes add."""
+    import time
+
+    if chunk_mode not in BENCH_MODES:
+        raise ValueError(f"chunk_mode must be one of {sorted(BENCH_MODES)}, got {chunk_mode!r}")
+    over = dict(config_overrides or {})
+    config = ACERConfig(
+        num_envs=num_envs, replay_frames_per_env=over.pop("replay_frames_per_env", 500),
+        env_threads=env_threads, fused_env=True, fused_updates=False, **over,
+    )  # fmt: skip
+    if not xla_env_available():
+        raise UserError("bench_parts needs ALE's FFI interface (ale_py[xla]) on this backend")
+    n_act = atari.num_actions(config.game)
+    t, e = config.rollout_len, config.num_envs
+    k_init, key = jax.random.split(jax.random.PRNGKey(seed))
+    state = init(config, n_act, k_init)
+    replay = acer_replay.init(e, config.replay_frames_per_env, n_act)
+    h = ACERHyper().as_arrays()
+    fns = make_fns(config, n_act)
+    env, ec, step_fn = init_env_carry(config, seed)
+    rollout = make_fused_rollout(config, n_act, step_fn)
+
+    def timed(fn, n):
+        out = fn(0)  # compile and warm up
+        jax.block_until_ready(out)
+        t0 = time.perf_counter()
+        for i in range(1, n + 1):
+            out = fn(i)
+        jax.block_until_ready(out)
+        return (time.perf_counter() - t0) / n * 1e3
+
+    rollouts = []
+
+    def act(i):
+        nonlocal ec
+        ec, ro, _ = rollout(state.params, ec, key, i * t)
+        rollouts.append(ro)
+        return ro.obs
+
+    act_ms = timed(act, iterations)
+    for ro in rollouts:
+        replay = fns.add(replay, ro)
+    batch = rollouts[-1].batch()
+    ratio = float(config.replay_ratio)
+    n_replay = max(1, round(iterations * ratio))
+    cur = {"state": state}
+
+    def on_policy(i):
+        cur["state"], m = fns.update(cur["state"], batch, None, h)
+        return m
+
+    def replay_update(i):
+        b = fns.sample(replay, jax.random.fold_in(key, 10_000 + i))
+        cur["state"], m = fns.update(cur["state"], b, None, h)
+        return m
+
+    update_ms = timed(on_policy, iterations)
+    replay_ms = timed(replay_update, n_replay)
+    sample_ms = timed(lambda i: fns.sample(replay, jax.random.fold_in(key, 20_000 + i)), n_replay)
+    del env  # the FFI env, kept alive until the rollouts are done
+    chunk = _bench_config(config, iterations, chunk_mode, seed)
+    chunk_ms = t * e / chunk["env_steps_per_s"] * 1e3
+    n_rep = chunk["updates_per_iteration"] - 1.0  # replay updates per iteration, measured
+    parts = act_ms + update_ms + n_rep * replay_ms
+    return {
+        "num_envs": num_envs,
+        "rollout_len": t,
+        "iterations": iterations,
+        "chunk_mode": chunk_mode,
+        "act_ms": act_ms,
+        "on_policy_update_ms": update_ms,
+        "replay_update_ms": replay_ms,
+        "replay_sample_ms": sample_ms,
+        "replay_updates_per_iteration": n_rep,
+        "parts_ms": parts,
+        "chunk_ms": chunk_ms,
+        "other_ms": chunk_ms - parts,
+        "chunk_env_steps_per_s": chunk["env_steps_per_s"],
+        "env_threads": env_threads,
+        "device": jax.devices()[0].device_kind,
+    }
+
+
+def _bench_config(config: ACERConfig, iterations: int, mode: str, seed: int) -> dict:
+    """:func:`bench`'s timing of ``config`` in ``mode``: a first chunk of ``iterations``
+    (compile and warm-up), then a timed one."""
+    config = dataclasses.replace(config, **BENCH_MODES[mode])
+    _, rows = train_acer(
+        config, ACERHyper(), seed, num_iterations=2 * iterations,
+        iterations_per_chunk=iterations, progress=False,
+    )  # fmt: skip
+    steps = iterations * config.rollout_len * config.num_envs
+    updates = rows[1]["updates"] - rows[0]["updates"]
+    return {
+        "env_steps_per_s": steps / rows[1]["wall_s"],
+        "updates_per_s": updates / rows[1]["wall_s"],
+        "updates_per_iteration": updates / iterations,
+        "first_chunk_s": rows[0]["wall_s"],
     }

@@ -8,7 +8,7 @@ GAME    ?= breakout
 BACKEND ?= mjx
 OUTDIR  ?= runs
 
-.PHONY: install test lint format quickstart demos demos-all demos-atari acer-paper bench \
+.PHONY: install test lint format quickstart summary demos demos-all demos-atari acer-paper bench \
         bench-ddpg bench-acer bench-acer-layout bench-sweep bench-eval bench-gate bench-physics bench-peers faithfulness sweep-paper fig2 \
         fig2-ablations fig2-plot fig2-cpu fig2-cpu-300k fig2-cpu-1m fig3 fig3-cpu fig3-plot methods methods-cpu cacer cacer-cpu clean
 
@@ -156,6 +156,10 @@ fig3-cpu: $(STAMP)
 FIG3_ROOTS ?= results/fig3 results/fig3-2.5m results/fig3-cpu
 fig3-plot: $(STAMP)
 	$(BIN)/python experiments/fig3.py plot $(FIG3_ROOTS)
+
+# Every GPU comparison in one figure: results/summary.png (and the table, printed)
+summary: $(STAMP)
+	$(BIN)/python experiments/summary.py
 
 # Benchmarks (GPU): numbers go to results/bench/.
 bench: bench-ddpg bench-sweep bench-acer bench-eval

@@ -16,6 +16,8 @@ intervals are 95% percentile bootstraps over seeds, ``N_BOOT`` resamples drawn f
 * ``mean_ci``           a mean over seeds with its bootstrap interval (``bootstrap_ci``).
 * ``difference``        ``mean(b) - mean(a)`` of two arms, the seeds of each arm resampled
                         independently.
+* ``relative_difference``  ``mean(b) / mean(a) - 1``, resampled as ``difference``: a
+                        change comparable across tasks whose returns differ in scale.
 * ``efficiency``        the simulation-efficiency factor of the paper (Zhang and Ma call a
                         method *simulation efficient* when it needs fewer simulation steps):
                         the steps the baseline's seed-mean curve needs to reach its own final
@@ -56,6 +58,7 @@ __all__ = [
     "final_returns",
     "mean_ci",
     "mean_curve",
+    "relative_difference",
     "steps_to_target",
 ]
 
@@ -142,6 +145,27 @@ def difference(a, b, n_boot: int = N_BOOT, seed: int = BOOT_SEED, alpha: float =
     d = b[ib].mean(axis=1) - a[ia].mean(axis=1)
     lo, hi = np.percentile(d, [100 * alpha / 2, 100 * (1 - alpha / 2)])
     return float(b.mean() - a.mean()), float(lo), float(hi)
+
+
+def relative_difference(a, b, n_boot: int = N_BOOT, seed: int = BOOT_SEED, alpha: float = 0.05):
+    """``(mean(b) / mean(a) - 1, lo, hi)``: arm ``b``'s mean over arm ``a``'s, less one, with
+    the percentile bootstrap of :func:`difference` (the same resamples). NaNs without
+    values, or where ``a``'s mean or any resample of it is not above zero (a ratio to a
+    return near or below zero says nothing)."""
+    a = np.asarray(a, np.float64).ravel()
+    b = np.asarray(b, np.float64).ravel()
+    nan = (float("nan"),) * 3
+    if a.size == 0 or b.size == 0:
+        return nan
+    rng = np.random.default_rng(seed)
+    ia = rng.integers(0, a.size, size=(n_boot, a.size))
+    ib = rng.integers(0, b.size, size=(n_boot, b.size))
+    den = a[ia].mean(axis=1)
+    if a.mean() <= 0 or np.any(den <= 0):
+        return nan
+    r = b[ib].mean(axis=1) / den - 1.0
+    lo, hi = np.percentile(r, [100 * alpha / 2, 100 * (1 - alpha / 2)])
+    return float(b.mean() / a.mean() - 1.0), float(lo), float(hi)
 
 
 # --------------------------------------------------------------------- one curve

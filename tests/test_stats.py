@@ -60,6 +60,28 @@ def test_mean_ci_and_difference_by_enumeration():
     assert all(math.isnan(v) for v in stats.difference([], [1.0]))
 
 
+def test_relative_difference_by_enumeration_and_a_slow_loop():
+    # b / a - 1 for a = [1, 3], b = [4, 8]: 6 / 2 - 1 = 2; resamples range over
+    # 4 / 3 - 1 = 1/3 .. 8 / 1 - 1 = 7, each end with mass 1/16 > 2.5%
+    m, lo, hi = stats.relative_difference([1.0, 3.0], [4.0, 8.0])
+    assert (m, lo, hi) == (2.0, pytest.approx(1 / 3), 7.0)
+    assert stats.relative_difference([2.0], [5.0]) == (1.5, 1.5, 1.5)
+    # a slow reference: the same resamples drawn one at a time
+    rng = np.random.default_rng(7)
+    a, b = rng.normal(10, 2, 5), rng.normal(14, 3, 4)
+    ref_rng = np.random.default_rng(stats.BOOT_SEED)
+    ia = ref_rng.integers(0, 5, size=(stats.N_BOOT, 5))
+    ib = ref_rng.integers(0, 4, size=(stats.N_BOOT, 4))
+    ratios = [sum(b[j] for j in ib[k]) / 4 / (sum(a[i] for i in ia[k]) / 5) - 1
+              for k in range(stats.N_BOOT)]  # fmt: skip
+    got = stats.relative_difference(a, b)
+    assert got[0] == pytest.approx(b.mean() / a.mean() - 1)
+    assert got[1:] == pytest.approx(tuple(np.percentile(ratios, [2.5, 97.5])))
+    # no ratio to a mean that is, or may be resampled to, zero or below
+    for base in ([], [0.0, 0.0], [-1.0, 5.0]):
+        assert all(math.isnan(v) for v in stats.relative_difference(base, [1.0]))
+
+
 def test_efficiency_factor_by_hand():
     e = stats.efficiency_factor(STEPS, [B1, B2], [P1, P2])
     assert e["target"] == 7.0 and e["base_steps"] == 50.0 and e["pre_steps"] == 20.0

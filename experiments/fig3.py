@@ -340,8 +340,7 @@ def run(
     for game in games:  # every missing demonstration file fails before any run starts
         cfg, _ = build(game, scale, "pretrained", total_frames)
         demo_path, demos = load_game_demos(game, demos_dir, cfg)
-        info_path = root / game / "fig3.json"
-        info = json.loads(info_path.read_text()) if info_path.exists() else {}
+        info = read_info(root / game)
         ran = info.get("scale", {})
         bad = [] if force or not ran else _mismatch(ran, dataclasses.asdict(scale))
         if bad and bad[0][0] == "preset":
@@ -427,7 +426,7 @@ def _write_game_info(d: Path, game, scale, config, hyper, demo_path, demos, seed
     """``ROOT/<game>/fig3.json``: what ``plot`` needs besides the logs (the hyperparameters
     without ``pretrain_updates``, which is the scale's in the pretrained arm, 0 in the other)."""
     info_path = d / "fig3.json"
-    info = json.loads(info_path.read_text()) if info_path.exists() else {}
+    info = read_info(d)
     info.update(
         game=game,
         scale=dataclasses.asdict(scale),
@@ -597,6 +596,26 @@ def carry_forward(returns: np.ndarray) -> np.ndarray:
     return out
 
 
+def read_info(game_dir: Path) -> dict:
+    """A game folder's ``fig3.json`` (its settings), or {} without one."""
+    path = game_dir / "fig3.json"
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def _run_dirs(game_dir: Path, arm: str) -> list[Path]:
+    """An arm's run folders, by seed."""
+    return sorted(game_dir.glob(f"{arm}-s*"), key=lambda p: int(p.name.split("-s")[-1]))
+
+
+def _kept(runs: dict[str, list]) -> tuple[dict[str, list], dict[str, int]]:
+    """``(runs kept, finished runs per arm)``: only the finished ones (``r["done"]``) when
+    every arm has at least two, otherwise all."""
+    n_done = {a: sum(bool(r["done"]) for r in rs) for a, rs in runs.items()}
+    if min(n_done.values()) >= 2:
+        runs = {a: [r for r in rs if r["done"]] for a, rs in runs.items()}
+    return runs, n_done
+
+
 def load_game(game_dir: Path) -> dict | None:
     """``{"info", "steps", "curves": {arm: [S, E]}, "complete", "n_done", "pretrain_end"}``
     of a game folder, or None without runs. A run is kept when every arm has at least two
@@ -605,20 +624,12 @@ def load_game(game_dir: Path) -> dict | None:
     every kept run has a return (all but the chunks before a run's first episode)."""
     if not game_dir.is_dir():
         return None
-    info = {}
-    if (game_dir / "fig3.json").exists():
-        info = json.loads((game_dir / "fig3.json").read_text())
-    runs: dict[str, list] = {a: [] for a in ARM_NAMES}
-    for arm in ARM_NAMES:
-        for d in sorted(game_dir.glob(f"{arm}-s*"), key=lambda p: int(p.name.split("-s")[-1])):
-            r = read_run(d)
-            if r is not None:
-                runs[arm].append(r)
+    info = read_info(game_dir)
+    runs = {a: [r for d in _run_dirs(game_dir, a) if (r := read_run(d)) is not None]
+            for a in ARM_NAMES}  # fmt: skip
     if not all(runs.values()):
         return None
-    n_done = {a: sum(r["done"] for r in rs) for a, rs in runs.items()}
-    if min(n_done.values()) >= 2:
-        runs = {a: [r for r in rs if r["done"]] for a, rs in runs.items()}
+    runs, n_done = _kept(runs)
     grid = sorted(set.intersection(*(set(r["frames"]) for rs in runs.values() for r in rs)))
     steps = np.array(grid, np.float64)
 
@@ -756,18 +767,19 @@ def write_results_md(root: Path, path: Path = RESULTS_MD, games=GAMES) -> None:
 DIAGNOSTICS = ("grad_norm", "kl_avg", "entropy", "expert_hinge")
 
 
-def _logs(game_dir: Path, arm: str) -> list[dict]:
-    """Per run of an arm (the finished ones where every arm has two, as ``load_game``
-    keeps them; otherwise all), its log's columns as arrays over chunks."""
-    dirs = sorted(game_dir.glob(f"{arm}-s*"))
-    done = [d for d in dirs if (d / "done.json").exists()]
-    out = []
-    for d in done if len(done) >= 2 else dirs:
-        rows = read_table(d / "log.csv") if (d / "log.csv").exists() else []
-        if rows:
-            out.append({k: np.array([float(r.get(k) or "nan") for r in rows])
-                        for k in ("frames", "pretraining", *DIAGNOSTICS)})  # fmt: skip
-    return out
+def _logs(game_dir: Path) -> dict[str, list[dict]]:
+    """Per arm, the runs ``load_game`` keeps (:func:`_kept`), each its log's columns as
+    arrays over chunks, and ``done``."""
+    runs: dict[str, list] = {}
+    for arm in ARM_NAMES:
+        runs[arm] = []
+        for d in _run_dirs(game_dir, arm):
+            rows = read_table(d / "log.csv") if (d / "log.csv").exists() else []
+            if rows:
+                cols = {k: np.array([float(r.get(k) or "nan") for r in rows])
+                        for k in ("frames", "pretraining", *DIAGNOSTICS)}  # fmt: skip
+                runs[arm].append({**cols, "done": (d / "done.json").exists()})
+    return _kept(runs)[0]
 
 
 def diagnostics(game_dir: Path) -> dict | None:
@@ -777,7 +789,7 @@ def diagnostics(game_dir: Path) -> dict | None:
     (``during``), and from the first chunk in which none pretrains any more (``after``;
     the chunks between, where runs stop, are in neither). None without pretrained runs
     that pretrained, or a game folder of neither arm."""
-    logs = {a: _logs(game_dir, a) for a in ARM_NAMES}
+    logs = _logs(game_dir)
     pre = [r for r in logs["pretrained"] if np.any(r["pretraining"] > 0)]
     if not pre or not logs["baseline"]:
         return None
@@ -792,7 +804,7 @@ def diagnostics(game_dir: Path) -> dict | None:
 
     during = float(min(last_whole(r) for r in pre))
     after = float(max(first_none(r) for r in pre))
-    out = {"during_until": during, "after_from": after, "arms": {}}
+    out = {"during_until": during, "after_from": after, "info": read_info(game_dir), "arms": {}}
     for arm, runs in logs.items():
         spans = {}
         for span, keep in (("during", lambda f: f <= during), ("after", lambda f: f >= after)):
@@ -830,7 +842,7 @@ def diagnostics_markdown(root: Path, games) -> str:
             "|---|---|---|---|---|---|---|",
         ]
         for arm, a in d["arms"].items():
-            label = arm_label(arm, load_game(Path(root) / game)["info"])
+            label = arm_label(arm, d["info"])
             for span in ("during", "after"):
                 v = a[span]
                 hinge = v["expert_hinge"] if (arm, span) == ("pretrained", "during") else None

@@ -165,31 +165,27 @@ def main():
         for mode in a.modes.split(","):
             if mode == "parts":
                 r = acer_driver.bench_parts(n, a.iterations)
-                r["raw_ale_env_steps_per_s"] = raw
                 r["raw_ale_ms"] = r["rollout_len"] * n / raw * 1e3  # one rollout's env steps
-                report["results"].append(r)
-                out.write_text(json.dumps(report, indent=2))
-                print(
+                line = (
                     f"  ACER parts, ms per iteration: raw ALE {r['raw_ale_ms']:.1f}, acting "
                     f"{r['act_ms']:.1f}, on-policy update {r['on_policy_update_ms']:.2f}, "
                     f"{r['replay_updates_per_iteration']:.2f} replay updates x "
                     f"{r['replay_update_ms']:.2f} (sampling {r['replay_sample_ms']:.2f}); parts "
-                    f"{r['parts_ms']:.1f} against the fused chunk's {r['chunk_ms']:.1f}",
-                    flush=True,
+                    f"{r['parts_ms']:.1f} against the fused chunk's {r['chunk_ms']:.1f}"
                 )
-                continue
-            r = acer_driver.bench(n, a.iterations, mode=mode)
+            else:
+                r = acer_driver.bench(n, a.iterations, mode=mode)
+                r["ratio_to_raw_ale"] = r["env_steps_per_s"] / raw
+                line = (
+                    f"  ACER {mode:8s}: {r['env_steps_per_s']:8,.0f} env steps/s "
+                    f"({4 * r['env_steps_per_s']:9,.0f} frames/s), {r['updates_per_s']:6,.0f} "
+                    f"updates/s, ratio to raw {r['ratio_to_raw_ale']:.2f}, first chunk "
+                    f"{r['first_chunk_s']:.0f} s"
+                )
             r["raw_ale_env_steps_per_s"] = raw
-            r["ratio_to_raw_ale"] = r["env_steps_per_s"] / raw
             report["results"].append(r)
             out.write_text(json.dumps(report, indent=2))  # a cut run keeps what it measured
-            print(
-                f"  ACER {mode:8s}: {r['env_steps_per_s']:8,.0f} env steps/s "
-                f"({4 * r['env_steps_per_s']:9,.0f} frames/s), {r['updates_per_s']:6,.0f} "
-                f"updates/s, ratio to raw {r['ratio_to_raw_ale']:.2f}, first chunk "
-                f"{r['first_chunk_s']:.0f} s",
-                flush=True,
-            )
+            print(line, flush=True)
     print(f"wrote {out}")
 
 

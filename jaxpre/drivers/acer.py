@@ -405,11 +405,8 @@ def bench_parts(
 
     if chunk_mode not in BENCH_MODES:
         raise ValueError(f"chunk_mode must be one of {sorted(BENCH_MODES)}, got {chunk_mode!r}")
-    over = dict(config_overrides or {})
-    config = ACERConfig(
-        num_envs=num_envs, replay_frames_per_env=over.pop("replay_frames_per_env", 500),
-        env_threads=env_threads, fused_env=True, fused_updates=False, **over,
-    )  # fmt: skip
+    settings = dict(num_envs=num_envs, replay_frames_per_env=500, env_threads=env_threads)
+    config = ACERConfig(**{**settings, **(config_overrides or {})}, **BENCH_MODES["xla-act"])
     if not xla_env_available():
         raise UserError("bench_parts needs ALE's FFI interface (ale_py[xla]) on this backend")
     n_act = atari.num_actions(config.game)
@@ -445,15 +442,17 @@ def bench_parts(
     batch = rollouts[-1].batch()
     ratio = float(config.replay_ratio)
     n_replay = max(1, round(iterations * ratio))
-    cur = {"state": state}
 
     def on_policy(i):
-        cur["state"], m = fns.update(cur["state"], batch, None, h)
+        nonlocal state
+        state, m = fns.update(state, batch, None, h)
         return m
 
     def replay_update(i):
-        b = fns.sample(replay, jax.random.fold_in(key, 10_000 + i))
-        cur["state"], m = fns.update(cur["state"], b, None, h)
+        nonlocal state
+        state, m = fns.update(
+            state, fns.sample(replay, jax.random.fold_in(key, 10_000 + i)), None, h
+        )
         return m
 
     update_ms = timed(on_policy, iterations)

@@ -33,6 +33,7 @@ from jaxpre import report, stats  # noqa: E402
 SOURCES = (
     ("DDPG, 1M steps", "fig2", "results/fig2", fig2.TASKS),
     ("ACER, 2.5M frames", "fig3", "results/fig3-2.5m", fig3.GAMES),
+    ("ACER, 5M frames", "fig3", "results/fig3", fig3.GAMES),
 )
 COLORS = {"Holds": "tab:green", "Holds in part": "tab:olive", "Not shown": "tab:gray"}
 

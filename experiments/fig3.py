@@ -96,6 +96,8 @@ class Scale:
     # ablation (--lambda-q 0: the policy term alone) sets one.
     lambda_q: float | None = None
     lambda_pi: float | None = None
+    # set where --pretrain-updates replaced the scale's rule (pretrain_updates is then this)
+    pretrain_set: int | None = None
 
 
 SCALES = {
@@ -160,6 +162,8 @@ def arm_label(arm: str, info: dict) -> str:
     sc = info.get("scale", {})
     names = (("lambda_q", "lambda_Q"), ("lambda_pi", "lambda_pi"))
     weights = [f"{name} {sc[k]:g}" for k, name in names if sc.get(k) is not None]
+    if sc.get("pretrain_set") is not None:
+        weights.append(f"{sc['pretrain_set']:,} updates")
     return f"{label} ({', '.join(weights)})" if arm == "pretrained" and weights else label
 
 
@@ -999,6 +1003,11 @@ def plot_arms(game: str, roots, out: Path | None = None) -> Path:
     for label, data, arm, color in arms:
         _curve(ax, data["steps"], data["curves"][arm], color, label, alpha=0.15)
     _reference_lines(ax, base)
+    ends = [d["pretrain_end"] for _, d, _ in rows]
+    if len({None if e is None else round(e, -3) for e in ends}) > 1:  # arms of other lengths
+        for e, c in zip(ends, colors, strict=True):
+            if e is not None:
+                ax.axvline(e, color=c, ls=":", lw=1.5)
     ax.set(xlabel="emulator frames", ylabel="training episode return")
     ax.set_title(f"{game}: ACER and its pretrained arms, mean and 95% bootstrap band", fontsize=10)
     ax.grid(alpha=0.3)
@@ -1063,6 +1072,12 @@ def main(argv=None) -> None:
             f"writes to ROOT-{flag[2:].replace('-', '_')}VALUE (and its own --work)",
         )  # fmt: skip
     r.add_argument(
+        "--pretrain-updates", type=int,
+        help="the pretrained arm's pretraining length in updates (default: the scale's, "
+        f"{PRETRAIN_SHARE:.0%}% of the run); another length writes to ROOT-preN (and its "
+        "own --work)",
+    )  # fmt: skip
+    r.add_argument(
         "--arms", default=",".join(ARM_NAMES),
         help="comma-separated arms to run (default: both); an ablation runs 'pretrained' and "
         "takes the baseline's logs (copy <game>/baseline-s*/ from the main folder)",
@@ -1115,6 +1130,16 @@ def main(argv=None) -> None:
             tag = "".join(f"-{k}{v:g}" for k, v in weights.items())
             scale = dataclasses.replace(scale, root=scale.root + tag, **weights)
             suffix += tag
+        if a.pretrain_updates is not None:
+            if a.pretrain_updates < 1:
+                p.error(f"--pretrain-updates must be >= 1, got {a.pretrain_updates}")
+            if a.pretrain_updates != scale.pretrain_updates:
+                tag = f"-pre{a.pretrain_updates}"
+                scale = dataclasses.replace(
+                    scale, root=scale.root + tag, pretrain_updates=a.pretrain_updates,
+                    pretrain_set=a.pretrain_updates,
+                )  # fmt: skip
+                suffix += tag
         arms = tuple(x for x in a.arms.split(",") if x)
         if not arms or set(arms) - set(ARM_NAMES):
             p.error(f"--arms must be some of {','.join(ARM_NAMES)}, got {a.arms!r}")

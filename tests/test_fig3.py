@@ -455,3 +455,42 @@ def test_diagnostics_split_the_logs_where_every_run_pretrains_and_where_none_doe
     rows = [x for x in text.splitlines() if x.startswith("| ACER | 2 |")]
     assert len(rows) == 2 and all(x.endswith("| - |") for x in rows), rows
     assert "gopher" not in text  # no runs
+
+
+def test_another_pretraining_length_runs_in_its_own_folders(fig3, tmp_path, monkeypatch):
+    got = {}
+    monkeypatch.setattr(fig3, "run", lambda scale, root, work, **k: got.update(
+        scale=scale, root=root, work=work) or [])  # fmt: skip
+    fig3.main(["run", "--scale", "gpu", "--pretrain-updates", "3515", "--arms", "pretrained",
+               "--no-plot"])  # fmt: skip
+    assert got["root"] == Path("results/fig3-pre3515")
+    assert got["work"] == Path("runs/fig3-gpu-pre3515")
+    sc = got["scale"]
+    assert (sc.pretrain_updates, sc.pretrain_set, sc.total_frames) == (3515, 3515, 5_000_000)
+    assert fig3.build("breakout", sc, "pretrained")[1].pretrain_updates == 3515
+    assert fig3.build("breakout", sc, "baseline")[1].pretrain_updates == 0
+    info = {"scale": dataclasses.asdict(sc)}
+    assert fig3.arm_label("pretrained", info) == "ACER + pretraining (3,515 updates)"
+    assert fig3.arm_label("baseline", info) == "ACER"
+    # the scale's own length is no ablation: its folder and record stay the scale's
+    fig3.main(["run", "--scale", "gpu", "--pretrain-updates", "7000", "--no-plot"])
+    assert got["root"] == Path("results/fig3") and got["scale"] == fig3.SCALES["gpu"]
+    with pytest.raises(SystemExit):
+        fig3.main(["run", "--scale", "gpu", "--pretrain-updates", "0"])
+    monkeypatch.undo()
+    calls = []
+    monkeypatch.setattr(fig3, "run_one", lambda *a, **k: calls.append(a[3:6]) or False)
+    root = tmp_path / "r"
+    (root / "breakout").mkdir(parents=True)
+    info = {"scale": dataclasses.asdict(fig3.SCALES["gpu"])}
+    (root / "breakout" / "fig3.json").write_text(json.dumps(info))
+    with pytest.raises(SystemExit, match="holds runs with pretrain_updates 7000"):
+        fig3.run(sc, root, tmp_path / "w", games=("breakout",))
+    assert calls == []
+
+
+@pytest.mark.parametrize("cmd", ["run", "ingest", "plot-arms", "diagnostics", "plot"])
+def test_every_subcommand_prints_its_help(fig3, cmd, capsys):
+    with pytest.raises(SystemExit) as e:
+        fig3.main([cmd, "--help"])
+    assert e.value.code == 0 and "usage:" in capsys.readouterr().out

@@ -11,9 +11,9 @@ samples) and OUT/returns.png. Default OUT: results/acer-continuous/cpu.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
 import jax
@@ -24,13 +24,11 @@ from jaxpre.agents.cacer import make_cacer
 from jaxpre.drivers.cacer import train_cacer
 from jaxpre.plotting import plot_runs
 
-OUT = Path(sys.argv[1] if len(sys.argv) > 1 else "results/acer-continuous/cpu")
-STEPS = int(sys.argv[2]) if len(sys.argv) > 2 else 400_000
+STEPS = 400_000  # the default TOTAL_SIM_STEPS
 # the settings of cacer_compare's 'cpu' scale (the quickstart preset, longer, with Wang et
 # al.'s replay ratio 4, 8 replay updates at most, and a narrower initial policy, std 0.6; a
 # pilot with lr 3e-4, replay ratio 2 and std 1 had not moved the policy's mean after 40k
 # steps), one seed, no demonstrations
-CONFIG = dataclasses.replace(SCALES["cpu"].config, total_sim_steps=STEPS)
 HYPER = SCALES["cpu"].hyper
 SEED = 0
 
@@ -53,13 +51,23 @@ def baseline_returns(agent, key, policy) -> float:
     return float(jnp.mean(ret))
 
 
-def main():
+def main(argv=None):
+    p = argparse.ArgumentParser(
+        prog="python -m experiments.cacer_cpu", description=__doc__.split("\n\n")[0]
+    )
+    p.add_argument("out", nargs="?", type=Path, default=Path("results/acer-continuous/cpu"))
+    p.add_argument("total_sim_steps", nargs="?", type=int, default=STEPS)
+    a = p.parse_args(argv)
+    if a.total_sim_steps < 1:
+        p.error(f"TOTAL_SIM_STEPS must be >= 1, got {a.total_sim_steps}")
+    out = a.out
+    config = dataclasses.replace(SCALES["cpu"].config, total_sim_steps=a.total_sim_steps)
     evals: list = []
     state, rows = train_cacer(
-        CONFIG, HYPER, seed=SEED, run_dir=OUT / "run", evals=evals, progress=False
+        config, HYPER, seed=SEED, run_dir=out / "run", evals=evals, progress=False
     )
     wall = sum(float(r["wall_s"]) for r in rows)  # the chunks' wall time, compile included
-    agent = make_cacer(CONFIG)
+    agent = make_cacer(config)
     k_init = jax.random.split(jax.random.PRNGKey(SEED))[0]
     state0 = jax.jit(agent.init)(k_init, HYPER.as_arrays())
     a_dim = agent.env.action_size
@@ -82,15 +90,15 @@ def main():
         "initial_gaussian_policy": baseline_returns(agent, k_init, gaussian(state0.actor)),
         "final_gaussian_policy": baseline_returns(agent, k_init, gaussian(state.actor)),
         "final_mean_policy": baseline_returns(agent, k_init, jax.jit(final_mean)),
-        "episodes": CONFIG.eval_envs,
-        "episode_length": CONFIG.episode_length,
+        "episodes": config.eval_envs,
+        "episode_length": config.episode_length,
         "train_wall_s": wall,
         "sim_steps": rows[-1]["sim_steps"],
         "train_steps": rows[-1]["train_steps"],
         "evals": [(r["sim_steps"], r["eval_return"]) for r in evals],
     }
-    (OUT / "baseline.json").write_text(json.dumps(base, indent=1) + "\n")
-    plot_runs([OUT / "run"], OUT / "returns.png", title="continuous ACER, halfcheetah (CPU)",
+    (out / "baseline.json").write_text(json.dumps(base, indent=1) + "\n")
+    plot_runs([out / "run"], out / "returns.png", title="continuous ACER, halfcheetah (CPU)",
               labels=["continuous ACER"])  # fmt: skip
     print(json.dumps(base))
 

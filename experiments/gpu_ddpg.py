@@ -365,8 +365,15 @@ def experts_seeds_args(args):
             "preset": a.preset, "physics": a.physics}  # fmt: skip
 
 
+JOBS = ("experts", "demos", "experts-seeds", "fig2-deferred", "baseline1m")
+
 if __name__ == "__main__":
+    if len(sys.argv) < 2 or sys.argv[1] in ("-h", "--help"):
+        print(__doc__)
+        raise SystemExit(0 if len(sys.argv) > 1 else 2)
     job, args = sys.argv[1], sys.argv[2:]
+    if job not in JOBS:
+        raise SystemExit(f"unknown job {job!r}: one of {', '.join(JOBS)} (--help lists them)")
     print(json.dumps({"device": str(jax.devices()[0].device_kind), "job": job, "args": args}))
     if job == "experts":
         experts([a for a in args if a != "--no-eval"], evaluate="--no-eval" not in args)
@@ -376,7 +383,5 @@ if __name__ == "__main__":
         experts_seeds(**experts_seeds_args(args))
     elif job == "fig2-deferred":
         fig2_deferred(args[0], args[1], *(int(a) for a in args[2:]))
-    elif job == "baseline1m":
-        baseline1m(args)
     else:
-        raise SystemExit(f"unknown job {job!r}")
+        baseline1m(args)

@@ -87,7 +87,13 @@ def experts(folders):
 
 
 if __name__ == "__main__":
-    if sys.argv[1] == "fig2":
-        fig2(sys.argv[2])
+    argv = sys.argv[1:]
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__)
+        raise SystemExit(0 if argv else 2)
+    if argv[0] not in ("fig2", "experts") or len(argv) < 2 or (argv[0] == "fig2" and len(argv) > 2):
+        raise SystemExit("usage: plot_deferred.py fig2 FOLDER | experts FOLDER [FOLDER ...]")
+    if argv[0] == "fig2":
+        fig2(argv[1])
     else:
-        experts(sys.argv[2:])
+        experts(argv[1:])

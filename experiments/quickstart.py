@@ -8,8 +8,8 @@ runs/quickstart/{baseline,pretrained}/ and returns.png.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
-import sys
 from pathlib import Path
 
 import jax
@@ -21,16 +21,15 @@ from jaxpre.drivers import ddpg as ddpg_driver
 from jaxpre.envs.brax import make_env
 from jaxpre.plotting import plot_runs
 
-OUT = Path(sys.argv[1] if len(sys.argv) > 1 else "runs/quickstart")
 DEMOS = Path("data/demos/halfcheetah.npz")
 CONFIG = ddpg_config.CONFIG_PRESETS["quickstart"]
 HYPER = ddpg_config.PRESETS["tuned"].replace(pretrain_updates=2_000.0)
 
 
-def stand_in_demos(path: Path) -> None:
+def stand_in_demos(path: Path, out: Path) -> None:
     print(f"{path} not found: training a short stand-in expert first")
     cfg = dataclasses.replace(CONFIG, total_sim_steps=60_000)
-    state, _ = ddpg_driver.train_ddpg(cfg, HYPER, seed=123, run_dir=OUT / "stand-in-expert")
+    state, _ = ddpg_driver.train_ddpg(cfg, HYPER, seed=123, run_dir=out / "stand-in-expert")
     env = make_env("halfcheetah", backend=cfg.backend, num_envs=4)
     actor = ddpg.make_ddpg(cfg).actor_fn
     d = demo_collect.collect(
@@ -43,10 +42,16 @@ def stand_in_demos(path: Path) -> None:
     d.save(path)
 
 
-def main():
+def main(argv=None):
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("out", nargs="?", type=Path, default=Path("runs/quickstart"),
+                   help="output folder (default: runs/quickstart)")  # fmt: skip
+    out = p.parse_args(argv).out
     if not DEMOS.exists():
-        stand_in_demos(OUT / "stand-in-demos.npz")
-        path = OUT / "stand-in-demos.npz"
+        stand_in_demos(out / "stand-in-demos.npz", out)
+        path = out / "stand-in-demos.npz"
     else:
         path = DEMOS
     d = demo_format.load(
@@ -57,10 +62,10 @@ def main():
     )
     for name, demos in (("baseline", None), ("pretrained", d)):
         # evaluated every 6,000 simulation steps (the preset's), folded into training
-        ddpg_driver.train_ddpg(CONFIG, HYPER, seed=0, demos=demos, run_dir=OUT / name)
+        ddpg_driver.train_ddpg(CONFIG, HYPER, seed=0, demos=demos, run_dir=out / name)
     png = plot_runs(
-        [OUT / "baseline", OUT / "pretrained"],
-        OUT / "returns.png",
+        [out / "baseline", out / "pretrained"],
+        out / "returns.png",
         title="halfcheetah, DDPG quickstart (CPU)",
     )
     print(f"wrote {png}")

@@ -6,7 +6,6 @@
 #
 #   bash experiments/gpu_job.sh start NAME WATCH_S CMD...   launch CMD, watch for WATCH_S
 #   bash experiments/gpu_job.sh watch NAME WATCH_S          watch a running job again
-#
 #   bash experiments/gpu_job.sh stop NAME                   end a running job, pack it
 #
 # UNTIL='PATTERN=COUNT' ends a watch early once COUNT files under /tmp/jaxpre-job-NAME match

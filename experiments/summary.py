@@ -5,13 +5,14 @@ simulation-efficiency factor, each with its 95% bootstrap interval over seeds.
 
     python experiments/summary.py [--out results/summary.png]
 
-Rows: Figure 2 at the paper's scale (``results/fig2``, DDPG, 1M simulation steps) and
-Figure 3 at 2.5M frames (``results/fig3-2.5m``, ACER); a folder or task not run yet is
-left out. The statistics are those of the tables in docs/RESULTS.md (``jaxpre.stats``):
-a run's final return is the mean over its last 10% of steps; the relative change is
-``mean(pretrained) / mean(baseline) - 1`` (``stats.relative_difference``, the seeds of each
-arm resampled apart); a censored factor (the pretrained mean never reached the baseline's
-final return) is an upper bound, drawn as an open marker. Prints the rows as a table.
+Rows (:data:`SOURCES`): Figure 2 at the paper's scale (``results/fig2``, DDPG, 1M
+simulation steps) and Figure 3 at 2.5M and 5M frames (``results/fig3-2.5m``,
+``results/fig3``, ACER); a folder or task not run yet is left out. The statistics are
+those of the tables in docs/RESULTS.md (``jaxpre.stats``): a run's final return is the
+mean over its last 10% of steps; the relative change is ``mean(pretrained) /
+mean(baseline) - 1`` (``stats.relative_difference``, the seeds of each arm resampled
+apart); a censored factor (the pretrained mean never reached the baseline's final return)
+is an upper bound, drawn as an open marker. Prints the rows as a table.
 """
 
 from __future__ import annotations

@@ -139,12 +139,19 @@ def difference(a, b, n_boot: int = N_BOOT, seed: int = BOOT_SEED, alpha: float =
     b = np.asarray(b, np.float64).ravel()
     if a.size == 0 or b.size == 0:
         return float("nan"), float("nan"), float("nan")
+    ma, mb = _arm_means(a, b, n_boot, seed)
+    lo, hi = np.percentile(mb - ma, [100 * alpha / 2, 100 * (1 - alpha / 2)])
+    return float(b.mean() - a.mean()), float(lo), float(hi)
+
+
+def _arm_means(a: np.ndarray, b: np.ndarray, n_boot: int, seed: int):
+    """``n_boot`` bootstrap means of arm ``a`` and of arm ``b``, each arm's seeds resampled
+    independently (``a``'s draws first): the resamples of :func:`difference` and
+    :func:`relative_difference`."""
     rng = np.random.default_rng(seed)
     ia = rng.integers(0, a.size, size=(n_boot, a.size))
     ib = rng.integers(0, b.size, size=(n_boot, b.size))
-    d = b[ib].mean(axis=1) - a[ia].mean(axis=1)
-    lo, hi = np.percentile(d, [100 * alpha / 2, 100 * (1 - alpha / 2)])
-    return float(b.mean() - a.mean()), float(lo), float(hi)
+    return a[ia].mean(axis=1), b[ib].mean(axis=1)
 
 
 def relative_difference(a, b, n_boot: int = N_BOOT, seed: int = BOOT_SEED, alpha: float = 0.05):
@@ -157,13 +164,10 @@ def relative_difference(a, b, n_boot: int = N_BOOT, seed: int = BOOT_SEED, alpha
     nan = (float("nan"),) * 3
     if a.size == 0 or b.size == 0:
         return nan
-    rng = np.random.default_rng(seed)
-    ia = rng.integers(0, a.size, size=(n_boot, a.size))
-    ib = rng.integers(0, b.size, size=(n_boot, b.size))
-    den = a[ia].mean(axis=1)
+    den, num = _arm_means(a, b, n_boot, seed)
     if a.mean() <= 0 or np.any(den <= 0):
         return nan
-    r = b[ib].mean(axis=1) / den - 1.0
+    r = num / den - 1.0
     lo, hi = np.percentile(r, [100 * alpha / 2, 100 * (1 - alpha / 2)])
     return float(b.mean() / a.mean() - 1.0), float(lo), float(hi)
 

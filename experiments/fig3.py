@@ -928,7 +928,7 @@ def _run_logs(game_dir: Path, arm: str) -> dict:
     """``{seed folder name: log.csv bytes}`` of one arm's finished runs."""
     return {
         d.name: (d / "log.csv").read_bytes()
-        for d in sorted(game_dir.glob(f"{arm}-s*"))
+        for d in _run_dirs(game_dir, arm)
         if (d / "done.json").exists() and (d / "log.csv").exists()
     }
 

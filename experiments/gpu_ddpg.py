@@ -383,5 +383,5 @@ if __name__ == "__main__":
         experts_seeds(**experts_seeds_args(args))
     elif job == "fig2-deferred":
         fig2_deferred(args[0], args[1], *(int(a) for a in args[2:]))
-    else:
+    elif job == "baseline1m":
         baseline1m(args)

@@ -643,7 +643,7 @@ def ablation_markdown(root: Path, d: Path | None = None) -> str:
 
 
 RESULTS_HEAD = (
-    """# Results: the paper's Figure 2 (DDPG with and without pretraining)
+    """# Results: the paper's Figures 2 and 3 (DDPG and ACER, with and without pretraining)
 
 Zhang and Ma's Figure 2 compares DDPG with and without their pretraining (lambda_Q =
 lambda_pi = 1, the first 30,000 updates, 60,000 simulation steps) on HalfCheetah, Hopper
@@ -667,11 +667,11 @@ def write_results_md(root: Path, path: Path = RESULTS_MD, tasks=TASKS, ablations
     if ablations is None:
         ablations = missing_too or any(d.is_dir() for d in ablation_dirs(root))
     title = {
-        "results/fig2": "At the paper's scale (GPU, `make fig2`)",
-        "results/fig2-cpu": "CPU version (`make fig2-cpu ENV=...`)",
-        "results/fig2-cpu-300k": "CPU version, 300k steps (`make fig2-cpu-300k ENV=...`)",
-        "results/fig2-cpu-1m": "CPU version, 1M steps (`make fig2-cpu-1m ENV=...`)",
-    }.get(str(root), f"`{root}`")
+        "results/fig2": "Figure 2 at the paper's scale (GPU, 1M steps, `make fig2`)",
+        "results/fig2-cpu": "Figure 2, CPU version, 120k steps (`make fig2-cpu ENV=...`)",
+        "results/fig2-cpu-300k": "Figure 2, CPU version, 300k steps (`make fig2-cpu-300k ENV=...`)",
+        "results/fig2-cpu-1m": "Figure 2, CPU version, 1M steps (`make fig2-cpu-1m ENV=...`)",
+    }.get(str(root), f"Figure 2: `{root}`")
     block = [f"<!-- BEGIN fig2 {root} -->", f"## {title}", "", tables_markdown(root, tasks)]
     if ablations:
         for d in ablation_dirs(root):

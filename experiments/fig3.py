@@ -760,8 +760,15 @@ def tables_markdown(root: Path, games=GAMES) -> str:
 
 def write_results_md(root: Path, path: Path = RESULTS_MD, games=GAMES) -> None:
     title = {
-        "results/fig3": "Figure 3 at the GPU scale (`make fig3`)",
-        "results/fig3-cpu": "Figure 3, CPU version (`make fig3-cpu`)",
+        "results/fig3": "Figure 3 at 5M frames (GPU, `make fig3`)",
+        "results/fig3-2.5m": "Figure 3 at 2.5M frames (GPU, `make fig3 FIG3_SCALE=gpu-2.5m`)",
+        "results/fig3-2.5m-lambda_q0": "Figure 3 at 2.5M frames, the policy term alone "
+        "(lambda_Q = 0, `results/fig3-2.5m-lambda_q0`)",
+        "results/fig3-2.5m-lambda_pi0": "Figure 3 at 2.5M frames, the critic hinge alone "
+        "(lambda_pi = 0, `results/fig3-2.5m-lambda_pi0`)",
+        "results/fig3-pre3515": "Figure 3 at 5M frames, the 2.5M scale's 3,515 pretraining "
+        "updates (`results/fig3-pre3515`)",
+        "results/fig3-cpu": "Figure 3, CPU version, 300k frames (`make fig3-cpu`)",
     }.get(str(root), f"Figure 3: `{root}`")
     begin, end = f"<!-- BEGIN fig3 {root} -->", f"<!-- END fig3 {root} -->"
     text = "\n".join([begin, f"## {title}", "", tables_markdown(root, games), end])

@@ -129,13 +129,12 @@ methods-cpu: $(STAMP)
 # Continuous ACER with and without pretraining (experiments/cacer_compare.py), per task
 # one vmapped sweep of both arms x seeds, resumable. GPU: halfcheetah and hopper, 4 seeds,
 # 1M steps, into results/acer-continuous/gpu/. CPU: halfcheetah, 5 seeds, 120k steps
-# (40 min), pinned to one core: on 2 cores this sweep has stalled at its first chunk
-# (results/README.md); without taskset it runs unpinned.
+# (40 min on one core).
 cacer: $(STAMP)
 	$(BIN)/python experiments/cacer_compare.py run --scale gpu
 
 cacer-cpu: $(STAMP)
-	$(if $(shell command -v taskset),taskset -c 0 )$(BIN)/python experiments/cacer_compare.py run --scale cpu
+	$(BIN)/python experiments/cacer_compare.py run --scale cpu
 
 # The paper's Figure 3: ACER with and without pretraining, one run per game, arm and seed
 # (experiments/fig3.py; resumable: rerun the same command). GPU: the five games (each needs

@@ -29,8 +29,7 @@ simulation steps, halfcheetah and hopper; ``cpu`` the settings of the committed 
 0.6), 5 seeds, 120k steps, halfcheetah. The paper gives no ACER pretraining length; as
 Figure 3 (``fig3.py``) the pretrained arm keeps the expert terms for the first 36% of its
 updates, the share of the authors' released ACER run (``pretrain_updates_for``). Needs brax
-and mujoco, not tyro. On a 2-core CPU the sweep has stalled at its first chunk with both
-cores and gone through pinned to one (``taskset -c 0 python ...``; results/README.md).
+and mujoco, not tyro.
 """
 
 from __future__ import annotations

@@ -420,7 +420,16 @@ def make_program(
     batch = -(-max(int(batch), 1) // n_dev) * n_dev
     agent = agent if agent is not None else algo.make(config, demos)
 
+    # On XLA:CPU the runs' init goes one run after another (lax.map), not vmapped: under
+    # vmap the orthogonal initialisers (continuous ACER's networks) are batched QRs, and two
+    # of them in one program, 10 runs each, wedge XLA:CPU's intra-op pool for good (jaxlib's
+    # ParallelBatchMap waits inside a pool worker for work queued behind it; on 2 cores
+    # every worker waits; tests/test_sweep_cacer.py). Other platforms keep the vmap.
+    one_by_one = devices[0].platform == "cpu"
+
     def init(keys, hyper):
+        if one_by_one:
+            return jax.lax.map(lambda kh: agent.init(*kh), (keys, hyper))
         return jax.vmap(agent.init)(keys, hyper)
 
     def chunk(state, hyper, arrays, frozen=None):

@@ -7,6 +7,11 @@ test_cacer."""
 from __future__ import annotations
 
 import dataclasses
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -157,3 +162,38 @@ def test_the_sweep_acer_command_runs_the_same_sweep(swept, demos, tmp_path, caps
             assert g[k] == w[k], k
         for k in ("critic_loss", "policy_loss", "train_return"):
             np.testing.assert_allclose(float(g[k]), float(w[k]), rtol=1e-5, atol=1e-6)
+
+
+INIT_OF_TEN = textwrap.dedent(
+    """
+    import dataclasses, os
+    os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:2])  # a 2-core CPU's pool
+    import jax, jax.numpy as jnp
+    from jaxpre import sweep
+    from tests.test_cacer import HYPER, TINY
+    from tests.tiny import synthetic_demos
+    cfg = dataclasses.replace(TINY, hidden=(64, 64))
+    program = sweep.make_program(cfg, synthetic_demos(), batch=10)
+    hyper = jax.tree.map(lambda x: jnp.full((10,), x), HYPER.as_arrays())
+    jax.block_until_ready(program.init(jax.random.split(jax.random.PRNGKey(0), 10), hyper))
+    print("init done")
+    """
+)
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="the hang needs a pool of 2 threads")
+def test_the_init_of_ten_runs_does_not_wedge_a_two_core_cpu():
+    """Ten runs' init on two cores ends. Under ``vmap`` the networks' orthogonal initialisers
+    were batched QRs, and two of them at (64, 64) in one program, 10 runs each, hung XLA:CPU's
+    intra-op pool for good (every worker inside jaxlib's ParallelBatchMap, waiting); the
+    sweep's init now runs one run after another. In a subprocess: a hang cannot be undone."""
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root), "JAX_PLATFORMS": "cpu"}
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", INIT_OF_TEN], cwd=root, env=env, capture_output=True,
+            text=True, timeout=240,
+        )  # fmt: skip
+    except subprocess.TimeoutExpired:
+        pytest.fail("the init of 10 continuous-ACER runs did not end in 240 s (wedged)")
+    assert out.returncode == 0 and "init done" in out.stdout, out.stderr[-2000:]

@@ -255,6 +255,7 @@ def run_task(
             config.num_chunks * config.sim_steps_per_chunk,
             config.demo_batch_size,
             config.physics,
+            str(demos_dir / f"{task}.npz"),
         )
         have = (
             [a["name"] for a in old["arms"]],
@@ -262,11 +263,12 @@ def run_task(
             old["total_sim_steps"],
             old["config"]["demo_batch_size"],
             recorded_physics(old["config"]),
+            old.get("demos", {}).get("path"),
         )
         if asked != have:
             raise SystemExit(
                 f"{out} holds a complete run of other settings (arms, seeds, steps, demo "
-                f"batch, physics: {have}; "
+                f"batch, physics, demonstrations: {have}; "
                 f"asked {asked}): --force replaces it, or choose another --root"
             )
         print(f"{task}: complete in {out}, skipped (--force reruns it)")
@@ -275,6 +277,12 @@ def run_task(
     if resuming:
         # a cut run resumes: fig2.json's arm -> point map must stay the one its rows carry
         was = [(a["name"], a["values"]) for a in old.get("arms", [])]
+        demo_was = old.get("demos", {}).get("path")
+        if demo_was is not None and demo_was != str(demos_dir / f"{task}.npz"):
+            raise SystemExit(
+                f"{out} holds a cut run that learned from {demo_was}: rerun it with the same "
+                "--demos-dir, --force restarts it, or choose another --root"
+            )
         if was != [(a["name"], a["values"]) for a in arms]:
             raise SystemExit(
                 f"{out} holds a cut run of other arms ({[n for n, _ in was]}; asked "
@@ -847,6 +855,11 @@ def main(argv=None) -> None:
         help="expert segments per pretraining update (default: the preset's, 64 segments of "
         "10 steps); a static size, so another value is another program and folder",
     )
+    r.add_argument(
+        "--demos-dir",
+        default="data/demos",
+        help="folder of the demonstrations, TASK.npz (default data/demos: the shipped experts')",
+    )
     r.add_argument("--no-plot", action="store_true", help="skip the figure and tables at the end")
     r.add_argument("--no-progress", action="store_true")
     q = sub.add_parser("plot", help="figure and docs/RESULTS.md tables from the curves")
@@ -890,6 +903,10 @@ def main(argv=None) -> None:
             "--ablation-dir is a folder name ablations-NAME (NAME: letters, digits, _), "
             "used with --ablations"
         )
+    demos_dir = Path(a.demos_dir)
+    missing = [t for t in tasks if not (demos_dir / f"{t}.npz").is_file()]
+    if missing:
+        raise SystemExit(f"--demos-dir {demos_dir} has no {', '.join(t + '.npz' for t in missing)}")
     override = None
     if a.demo_batch_size is not None:
         if a.demo_batch_size < 1:
@@ -911,6 +928,7 @@ def main(argv=None) -> None:
             select_ablations(a.arms),
             a.seeds or scale.ablation_seeds,
             a.total_sim_steps,
+            demos_dir=demos_dir,
             out_name=a.ablation_dir,
             force=a.force,
             config_override=override,
@@ -927,6 +945,7 @@ def main(argv=None) -> None:
                 ARMS,
                 a.seeds or scale.seeds,
                 a.total_sim_steps,
+                demos_dir=demos_dir,
                 force=a.force,
                 config_override=override,
                 progress=not a.no_progress,

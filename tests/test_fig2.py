@@ -201,6 +201,13 @@ def test_the_ablation_grid_runs_on_halfcheetah_unless_a_task_is_named(fig2, monk
     calls.clear()
     fig2.main(["run", "--scale", "cpu", "--no-plot"])  # Figure 2 itself: all three tasks
     assert [t for t, _ in calls] == list(fig2.TASKS)
+    assert {str(k["demos_dir"]) for _, k in calls} == {"data/demos"}
+    calls.clear()
+    fig2.main(["run", "--scale", "cpu", "--no-plot", "--tasks", "halfcheetah",
+               "--demos-dir", "data/demos/cpu"])  # fmt: skip
+    assert [(t, str(k["demos_dir"])) for t, k in calls] == [("halfcheetah", "data/demos/cpu")]
+    with pytest.raises(SystemExit, match="--demos-dir data/demos/cpu has no hopper.npz"):
+        fig2.main(["run", "--scale", "cpu", "--no-plot", "--demos-dir", "data/demos/cpu"])
 
 
 def test_pretraining_ends_where_each_arm_stops(fig2):
@@ -293,9 +300,16 @@ def test_tiny_task_runs_as_one_sweep_reads_its_snapshots_and_is_skipped_once_com
     other = "brax" if TOY_DDPG.physics != "brax" else "fast"  # not the run's physics
     moved = dict(kw, config_override=lambda c: dataclasses.replace(TOY_DDPG, physics=other))
     with pytest.raises(
-        SystemExit, match=rf"complete run of other settings .* '{TOY_DDPG.physics}'\)"
+        SystemExit, match=rf"complete run of other settings .* '{TOY_DDPG.physics}', '"
     ):
         fig2.run_task("halfcheetah", scale, tmp_path / "root", arms, 2, **moved)
+    other_demos = tmp_path / "other-demos"
+    other_demos.mkdir()
+    shutil.copy(demos_dir / "halfcheetah.npz", other_demos / "halfcheetah.npz")
+    assert info["demos"]["path"] == str(demos_dir / "halfcheetah.npz")
+    with pytest.raises(SystemExit, match=r"complete run of other settings .*demos/halfcheetah"):
+        fig2.run_task("halfcheetah", scale, tmp_path / "root", arms, 2,
+                      **dict(kw, demos_dir=other_demos))  # fmt: skip
     assert (out / "curves.csv").stat().st_mtime_ns == before
     # a cut run (its checkpoint there) asked to go on with other arms: refused before
     # fig2.json's arm -> point map is rewritten, which would relabel the rows it has
@@ -304,6 +318,9 @@ def test_tiny_task_runs_as_one_sweep_reads_its_snapshots_and_is_skipped_once_com
     (out / sweep.CHECKPOINT).write_bytes(b"a cut run's checkpoint")
     with pytest.raises(SystemExit, match="cut run of other arms"):
         fig2.run_task("halfcheetah", scale, tmp_path / "root", arms[::-1], 2, **kw)
+    with pytest.raises(SystemExit, match="cut run that learned from .*demos/halfcheetah.npz"):
+        fig2.run_task("halfcheetah", scale, tmp_path / "root", arms, 2,
+                      **dict(kw, demos_dir=other_demos))  # fmt: skip
     assert json.loads((out / "fig2.json").read_text()) == cut
 
 

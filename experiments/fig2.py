@@ -679,6 +679,8 @@ def write_results_md(root: Path, path: Path = RESULTS_MD, tasks=TASKS, ablations
         "results/fig2-cpu": "Figure 2, CPU version, 120k steps (`make fig2-cpu ENV=...`)",
         "results/fig2-cpu-300k": "Figure 2, CPU version, 300k steps (`make fig2-cpu-300k ENV=...`)",
         "results/fig2-cpu-1m": "Figure 2, CPU version, 1M steps (`make fig2-cpu-1m ENV=...`)",
+        "results/fig2-cpu-300k-cpuexpert": "Figure 2, CPU version, 300k steps, a weaker expert "
+        "(`--demos-dir data/demos/cpu`)",
     }.get(str(root), f"Figure 2: `{root}`")
     block = [f"<!-- BEGIN fig2 {root} -->", f"## {title}", "", tables_markdown(root, tasks)]
     if ablations:
@@ -693,6 +695,54 @@ def write_results_md(root: Path, path: Path = RESULTS_MD, tasks=TASKS, ablations
 
 
 # ----------------------------------------------------------------------------- plot
+
+
+def plot_roots(task: str, roots: list[Path], out: Path) -> Path:
+    """One panel: ``task``'s baseline and pretrained arms from each root (programs of other
+    settings side by side, e.g. two experts' demonstrations), mean and 95% band over seeds,
+    each root's demonstrations' return dotted in its pretrained arm's colour."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from jaxpre.plotting import save_png
+
+    fig, ax = plt.subplots(figsize=(8, 5))
+    colors = plt.get_cmap("tab20").colors  # pairs: a dark and a light shade
+    drawn = 0
+    for i, root in enumerate(roots):
+        data = load_task(Path(root) / task)
+        if data is None:
+            raise SystemExit(f"{Path(root) / task} holds no evaluated curves")
+        demo = data["info"].get("demo_return")
+        tag = f"{root}" + (f", demonstrations {demo:,.0f}" if demo is not None else "")
+        pre_color, base_color = colors[(2 * i) % 20], colors[(2 * i + 1) % 20]
+        arms = [("baseline", f"DDPG ({tag})", base_color),
+                ("pretrained", f"DDPG + pretraining ({tag})", pre_color)]  # fmt: skip
+        x = data["steps"]
+        for name, label, color in arms:
+            if name not in data["curves"]:
+                continue
+            c = data["curves"][name]
+            m, lo, hi = _band(c)
+            ax.plot(x, m, color=color, label=f"{label} (n={len(c)})", lw=1.5)
+            ax.fill_between(x, lo, hi, color=color, alpha=0.2, lw=0)
+            drawn += 1
+        if demo is not None:
+            ax.axhline(demo, color=pre_color, ls=":", lw=1.2)
+        if i == 0:
+            for end, color, label in pretrain_lines(data, arms):
+                ax.axvline(end, color=color, ls="--", lw=1, label=label)
+    ax.set_title(f"{task}: DDPG with and without pretraining, mean and 95% bootstrap band")
+    ax.set_xlabel("simulation steps")
+    ax.set_ylabel("evaluation return")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_png(fig, out, dpi=110)
+    plt.close(fig)
+    return out
 
 
 _band = report.band
@@ -867,6 +917,11 @@ def main(argv=None) -> None:
         "--root", nargs="+", default=["results/fig2"], help="roots (missing ones skipped)"
     )
     q.add_argument("--results", default=str(RESULTS_MD), help="markdown file for the tables")
+    q.add_argument("--tasks", default=None, help="comma-separated tasks (default all three)")
+    pr = sub.add_parser("plot-roots", help="one task's arms from several roots in one panel")
+    pr.add_argument("task", choices=TASKS)
+    pr.add_argument("roots", nargs="+", type=Path, help="roots holding ROOT/TASK")
+    pr.add_argument("--out", type=Path, required=True, help="the figure (.png)")
     t = sub.add_parser("time", help="time one chunk and one evaluation, project the run time")
     t.add_argument("--scale", choices=sorted(SCALES), default="cpu")
     t.add_argument("--task", default="halfcheetah")
@@ -876,14 +931,20 @@ def main(argv=None) -> None:
     if a.cmd == "time":
         time_task(a.task, SCALES[a.scale], a.chunks)
         return
+    if a.cmd == "plot-roots":
+        print(f"wrote {plot_roots(a.task, a.roots, a.out)}")
+        return
     if a.cmd == "plot":
+        tasks = tuple(x.strip() for x in (a.tasks or ",".join(TASKS)).split(",") if x.strip())
+        if not tasks or set(tasks) - set(TASKS):
+            raise SystemExit(f"--tasks must be some of {', '.join(TASKS)}, got {a.tasks!r}")
         for root in map(Path, a.root):
             if root.is_dir():
-                for f in plot_root(root):
+                for f in plot_root(root, tasks):
                     print(f"wrote {f}")
             else:
                 print(f"{root}: no such folder, no figure; its tables say 'not yet run'")
-            write_results_md(root, Path(a.results))
+            write_results_md(root, Path(a.results), tasks)
             print(f"wrote the tables of {root} into {a.results}")
         return
     scale = SCALES[a.scale]

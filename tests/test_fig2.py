@@ -106,6 +106,27 @@ def test_tables_and_figure_from_curves(fig2, tmp_path):
     assert written == [root / "fig2.png"] and (root / "fig2.png").stat().st_size > 10_000
 
 
+def test_plot_tasks_and_plot_roots(fig2, tmp_path, monkeypatch):
+    """`plot --tasks` keeps a one-task root's tables to its task; `plot-roots` draws a task
+    of several roots (another expert's demonstrations) in one panel, and names a root
+    without that task."""
+    one, two = tmp_path / "a", tmp_path / "b"
+    _write_task(one / "halfcheetah", STEPS, {0: BASE, 1: PRE}, demo_return=30.0)
+    _write_task(two / "halfcheetah", STEPS, {0: BASE, 1: BASE}, demo_return=10.0)
+    md = tmp_path / "RESULTS.md"
+    monkeypatch.chdir(tmp_path)
+    fig2.main(["plot", "--root", str(two), "--tasks", "halfcheetah", "--results", str(md)])
+    text = md.read_text()
+    assert "### halfcheetah" in text and "hopper" not in text and "walker2d" not in text
+    with pytest.raises(SystemExit, match="--tasks must be some of"):
+        fig2.main(["plot", "--root", str(two), "--tasks", "ant"])
+    out = tmp_path / "experts.png"
+    fig2.main(["plot-roots", "halfcheetah", str(one), str(two), "--out", str(out)])
+    assert out.stat().st_size > 10_000
+    with pytest.raises(SystemExit, match="hopper holds no evaluated curves"):
+        fig2.main(["plot-roots", "hopper", str(one), "--out", str(out)])
+
+
 def test_claim_sentences(fig2):
     row = dict(factor=3.0, factor_lo=1.5, factor_hi=5.0, factor_censored=False, n_base=2, n_pre=2)
     assert (

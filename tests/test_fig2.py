@@ -209,7 +209,7 @@ def test_each_ablation_program_gets_its_table_and_figure(fig2, tmp_path):
             fig2.main(["run", "--scale", "cpu", "--ablations", *bad])
 
 
-def test_the_ablation_grid_runs_on_halfcheetah_unless_a_task_is_named(fig2, monkeypatch):
+def test_the_ablation_grid_runs_on_halfcheetah_unless_a_task_is_named(fig2, monkeypatch, tmp_path):
     """`make fig2-ablations` names no task: the grid runs on halfcheetah, one program."""
     calls = []
     monkeypatch.setattr(fig2, "run_task", lambda task, *a, **k: calls.append((task, k)))
@@ -227,8 +227,9 @@ def test_the_ablation_grid_runs_on_halfcheetah_unless_a_task_is_named(fig2, monk
     fig2.main(["run", "--scale", "cpu", "--no-plot", "--tasks", "halfcheetah",
                "--demos-dir", "data/demos/cpu"])  # fmt: skip
     assert [(t, str(k["demos_dir"])) for t, k in calls] == [("halfcheetah", "data/demos/cpu")]
-    with pytest.raises(SystemExit, match="--demos-dir data/demos/cpu has no hopper.npz"):
-        fig2.main(["run", "--scale", "cpu", "--no-plot", "--demos-dir", "data/demos/cpu"])
+    (tmp_path / "halfcheetah.npz").write_bytes(b"")  # a folder without hopper's file
+    with pytest.raises(SystemExit, match="--demos-dir .* has no hopper.npz, walker2d.npz$"):
+        fig2.main(["run", "--scale", "cpu", "--no-plot", "--demos-dir", str(tmp_path)])
 
 
 def test_pretraining_ends_where_each_arm_stops(fig2):

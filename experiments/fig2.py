@@ -679,7 +679,7 @@ def write_results_md(root: Path, path: Path = RESULTS_MD, tasks=TASKS, ablations
         "results/fig2-cpu": "Figure 2, CPU version, 120k steps (`make fig2-cpu ENV=...`)",
         "results/fig2-cpu-300k": "Figure 2, CPU version, 300k steps (`make fig2-cpu-300k ENV=...`)",
         "results/fig2-cpu-1m": "Figure 2, CPU version, 1M steps (`make fig2-cpu-1m ENV=...`)",
-        "results/fig2-cpu-300k-cpuexpert": "Figure 2, CPU version, 300k steps, a weaker expert "
+        "results/fig2-cpu-300k-cpuexpert": "Figure 2, CPU version, 300k steps, weaker experts "
         "(`--demos-dir data/demos/cpu`)",
     }.get(str(root), f"Figure 2: `{root}`")
     block = [f"<!-- BEGIN fig2 {root} -->", f"## {title}", "", tables_markdown(root, tasks)]

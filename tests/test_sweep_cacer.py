@@ -181,7 +181,10 @@ INIT_OF_TEN = textwrap.dedent(
 )
 
 
-@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="the hang needs a pool of 2 threads")
+@pytest.mark.skipif(
+    not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+    reason="pins the subprocess to two cores (Linux); the hang needs a pool of two threads",
+)
 def test_the_init_of_ten_runs_does_not_wedge_a_two_core_cpu():
     """Ten runs' init on two cores ends. Under ``vmap`` the networks' orthogonal initialisers
     were batched QRs, and two of them at (64, 64) in one program, 10 runs each, hung XLA:CPU's

@@ -710,7 +710,6 @@ def plot_roots(task: str, roots: list[Path], out: Path) -> Path:
 
     fig, ax = plt.subplots(figsize=(8, 5))
     colors = plt.get_cmap("tab20").colors  # pairs: a dark and a light shade
-    drawn = 0
     for i, root in enumerate(roots):
         data = load_task(Path(root) / task)
         if data is None:
@@ -720,15 +719,7 @@ def plot_roots(task: str, roots: list[Path], out: Path) -> Path:
         pre_color, base_color = colors[(2 * i) % 20], colors[(2 * i + 1) % 20]
         arms = [("baseline", f"DDPG ({tag})", base_color),
                 ("pretrained", f"DDPG + pretraining ({tag})", pre_color)]  # fmt: skip
-        x = data["steps"]
-        for name, label, color in arms:
-            if name not in data["curves"]:
-                continue
-            c = data["curves"][name]
-            m, lo, hi = _band(c)
-            ax.plot(x, m, color=color, label=f"{label} (n={len(c)})", lw=1.5)
-            ax.fill_between(x, lo, hi, color=color, alpha=0.2, lw=0)
-            drawn += 1
+        _draw_arms(ax, data, arms)
         if demo is not None:
             ax.axhline(demo, color=pre_color, ls=":", lw=1.2)
         if i == 0:
@@ -777,8 +768,9 @@ def pretrain_lines(data: dict, arms_to_draw) -> list[tuple[float, str, str]]:
     return lines
 
 
-def _draw(ax, data, arms_to_draw, title):
-    info = data["info"]
+def _draw_arms(ax, data, arms_to_draw):
+    """Each arm of ``arms_to_draw`` (name, label, colour) that ``data`` holds: its seed mean
+    and 95% bootstrap band."""
     x = data["steps"]
     for name, label, color in arms_to_draw:
         if name not in data["curves"]:
@@ -787,6 +779,11 @@ def _draw(ax, data, arms_to_draw, title):
         m, lo, hi = _band(c)
         ax.plot(x, m, color=color, label=f"{label} (n={len(c)})", lw=1.5)
         ax.fill_between(x, lo, hi, color=color, alpha=0.2, lw=0)
+
+
+def _draw(ax, data, arms_to_draw, title):
+    info = data["info"]
+    _draw_arms(ax, data, arms_to_draw)
     for end, color, label in pretrain_lines(data, arms_to_draw):
         ax.axvline(end, color=color, ls="--", lw=1, label=label)
     if "demo_return" in info:
